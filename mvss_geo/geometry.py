@@ -178,26 +178,44 @@ def reproject(
     Target pixels with invalid depth count as not verifiable (not valid).
     """
     h_t, w_t = target_shape
-    xyz_r = backproject(depth_r, K_r)
-    p_t = xyz_r @ T_t_r[:3, :3].T.astype(np.float32) + T_t_r[:3, 3].astype(np.float32)
-    u, v, z = project(p_t, K_t)
-    with np.errstate(invalid="ignore"):
+    h, w = depth_r.shape
+    f32 = np.float32
+    z_r = np.asarray(depth_r, dtype=f32)
+    # The ray (x/z, y/z, 1) of a source pixel is separable in u and v, so the rotated ray is a
+    # broadcast sum and each target coordinate costs one multiply-add per pixel (about 2x faster
+    # than back-projecting to an XYZ image and multiplying by R).
+    a = ((np.arange(w, dtype=f32) - f32(K_r[0, 2])) / f32(K_r[0, 0]))[None, :]
+    b = ((np.arange(h, dtype=f32) - f32(K_r[1, 2])) / f32(K_r[1, 1]))[:, None]
+    R = np.asarray(T_t_r[:3, :3], dtype=f32)
+    t = np.asarray(T_t_r[:3, 3], dtype=f32)
+    X = (R[0, 0] * a + R[0, 1] * b + R[0, 2]) * z_r + t[0]
+    Y = (R[1, 0] * a + R[1, 1] * b + R[1, 2]) * z_r + t[1]
+    z = (R[2, 0] * a + R[2, 1] * b + R[2, 2]) * z_r + t[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = np.where(z > 0, f32(1.0) / z, f32(np.nan))
+        u = np.float64(K_t[0, 0]) * (X * inv_z) + np.float64(K_t[0, 2])
+        v = np.float64(K_t[1, 1]) * (Y * inv_z) + np.float64(K_t[1, 2])
         ui = np.floor(u + 0.5)
         vi = np.floor(v + 0.5)
-        valid = (depth_r > 0) & (z > 1e-6) & (ui >= 0) & (ui < w_t) & (vi >= 0) & (vi < h_t)
+        valid = (z_r > 0) & (z > 1e-6) & (ui >= 0) & (ui < w_t) & (vi >= 0) & (vi < h_t)
     ui = np.where(valid, ui, 0).astype(np.int32)
     vi = np.where(valid, vi, 0).astype(np.int32)
     tol = abs_tol_m + rel_tol * z
-    flat = vi * w_t + ui
     # Z-buffer among the source points themselves: the nearest one per target pixel wins.
-    zbuf = np.full(h_t * w_t, np.inf, dtype=np.float32)
-    np.minimum.at(zbuf, flat[valid], z[valid].astype(np.float32))
-    with np.errstate(invalid="ignore"):
-        valid &= z <= zbuf[flat] + tol
-        if depth_t is not None:
-            d_t = depth_t[vi, ui]
-            valid &= (d_t > 0) & (np.abs(z - d_t) <= tol)
-    return Reprojection(u=u, v=v, z=z, valid=valid, ui=ui, vi=vi)
+    # Only the in-view points take part (compressed arrays).
+    idx = np.flatnonzero(valid)
+    flat = vi.ravel()[idx] * w_t + ui.ravel()[idx]
+    z_v = z.ravel()[idx]
+    tol_v = tol.ravel()[idx]
+    zbuf = np.full(h_t * w_t, np.inf, dtype=f32)
+    np.minimum.at(zbuf, flat, z_v)
+    keep = z_v <= zbuf[flat] + tol_v
+    if depth_t is not None:
+        d_t = np.asarray(depth_t, dtype=f32).ravel()[flat]
+        keep &= (d_t > 0) & (np.abs(z_v - d_t) <= tol_v)
+    valid = np.zeros(h * w, dtype=bool)
+    valid[idx[keep]] = True
+    return Reprojection(u=u, v=v, z=z, valid=valid.reshape(h, w), ui=ui, vi=vi)
 
 
 def warp_labels(labels_r: np.ndarray, rep: Reprojection, target_shape: tuple[int, int], fill: int = -1) -> np.ndarray:

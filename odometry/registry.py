@@ -16,6 +16,11 @@ from odometry.base import PoseSource
 
 _BUILTIN_MODULES = {
     # name -> module that registers it (imported lazily, so `odometry --help` stays fast)
+    "rgbd": "odometry.rgbd",
+    "icp": "odometry.icp",
+    "kiss": "odometry.kiss",
+    "model": "odometry.model",
+    "posegraph": "odometry.posegraph",
 }
 _REGISTRY: dict[str, Callable[..., PoseSource]] = {}
 

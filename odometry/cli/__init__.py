@@ -8,6 +8,7 @@ from mvss_geo.command_line import make_main
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "eval": ("odometry.cli.eval", "ATE/RPE of an estimated TUM trajectory against a reference (as evo_ape/evo_rpe)"),
 }
 
 main = make_main(

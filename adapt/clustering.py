@@ -1,0 +1,136 @@
+"""Mean-shift clustering of unit-norm pixel embeddings with a von Mises-Fisher kernel (UCN inference).
+
+Steps (REFERENCE.md section 1), vectorised in torch:
+1. take up to `max_shift_pixels` pixels at random (all when fewer) as the data of the shift;
+2. pick `num_seeds` seeds among them by farthest-point sampling in cosine distance
+   d(x, y) = (1 - x . y) / 2;
+3. `iters` mean-shift steps of the seeds z <- normalize(sum_j exp(kappa z . x_j) x_j)
+   (the data points stay fixed);
+4. merge seeds closer than `merge_dist` (connected components of the seed graph);
+5. every pixel (all of them, not only the sample) takes the label of its nearest seed;
+6. the largest cluster becomes background 0; clusters with fewer than `min_pixels`
+   pixels or whose share of valid-depth pixels is below `min_valid_fraction` are
+   folded into the background; the rest are numbered 1..N by decreasing size.
+
+The published UCN shifts every pixel on a GPU; the subsample (step 1) is what
+keeps this under a few tens of milliseconds on a CPU.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+
+
+def farthest_point_seeds(X: torch.Tensor, num_seeds: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+    """Indices of `num_seeds` rows of unit-norm X (N x C) chosen by farthest-point sampling in cosine distance.
+
+    The first seed is drawn at random with `generator`; fewer seeds are returned when N < num_seeds.
+    """
+    n = X.shape[0]
+    m = min(int(num_seeds), n)
+    idx = torch.empty(m, dtype=torch.long)
+    first = int(torch.randint(n, (1,), generator=generator)) if n else 0
+    idx[0] = first
+    min_d = (1.0 - X @ X[first]) / 2.0
+    for s in range(1, m):
+        nxt = int(torch.argmax(min_d))
+        idx[s] = nxt
+        min_d = torch.minimum(min_d, (1.0 - X @ X[nxt]) / 2.0)
+    return idx
+
+
+def shift_seeds(X: torch.Tensor, Z: torch.Tensor, kappa: float = 20.0, iters: int = 10) -> torch.Tensor:
+    """`iters` vMF mean-shift steps of the seeds Z (M x C) over the fixed data X (N x C)."""
+    for _ in range(int(iters)):
+        # exp(kappa (z.x - 1)): the constant factor exp(-kappa) cancels in the normalisation
+        W = torch.exp(kappa * (Z @ X.t() - 1.0))
+        Z = F.normalize(W @ X, p=2, dim=1)
+    return Z
+
+
+def merge_seeds(Z: torch.Tensor, merge_dist: float = 0.04) -> torch.Tensor:
+    """Connected components of the graph linking seeds with cosine distance <= merge_dist -> M labels 0..K-1."""
+    m = Z.shape[0]
+    A = (1.0 - Z @ Z.t()) / 2.0 <= merge_dist
+    lab = torch.arange(m)
+    big = torch.full((m, m), m, dtype=torch.long)
+    for _ in range(m):  # min-label propagation; converges in at most diameter steps
+        new = torch.where(A, lab.unsqueeze(0).expand(m, m), big).min(dim=1).values
+        if torch.equal(new, lab):
+            break
+        lab = new
+    return torch.unique(lab, return_inverse=True)[1]
+
+
+def mean_shift_cluster(
+    emb: torch.Tensor,
+    valid: Optional[torch.Tensor] = None,
+    kappa: float = 20.0,
+    num_seeds: int = 100,
+    iters: int = 10,
+    merge_dist: float = 0.04,
+    min_valid_fraction: float = 0.8,
+    min_pixels: Optional[int] = None,
+    max_shift_pixels: int = 4000,
+    seed: int = 0,
+) -> torch.Tensor:
+    """Cluster one embedding image into objects.
+
+    Args:
+        emb: CxHxW unit-norm embeddings (normalised again here, defensively).
+        valid: HxW bool valid-depth mask (None: all valid).
+        kappa, num_seeds, iters, merge_dist: the mean-shift parameters (UCN: 20, 100, 10, 2*alpha = 0.04).
+        min_valid_fraction: clusters with a smaller share of valid-depth pixels are dropped (UCN: 0.8).
+        min_pixels: clusters smaller than this are dropped (None: 0.05 % of the image, at least 5).
+        max_shift_pixels: size of the random pixel sample the seeds are chosen from and shifted over.
+        seed: seeds the pixel sample and the first seed (same input, same output).
+    Returns:
+        HxW long labels: 0 background, 1..N objects by decreasing size.
+    """
+    C, H, W = emb.shape
+    n = H * W
+    X = emb.detach().reshape(C, n).t().float()
+    finite = torch.isfinite(X).all(dim=1)
+    X = F.normalize(torch.where(finite.unsqueeze(1), X, torch.zeros_like(X)), p=2, dim=1)
+    valid_flat = torch.ones(n, dtype=torch.bool) if valid is None else valid.reshape(n).bool().cpu()
+    if min_pixels is None:
+        min_pixels = max(5, int(round(5e-4 * n)))
+    gen = torch.Generator().manual_seed(int(seed))
+    pool = torch.nonzero(finite, as_tuple=False).squeeze(1)
+    if pool.numel() == 0:
+        return torch.zeros(H, W, dtype=torch.long)
+    if pool.numel() > max_shift_pixels:
+        pool = pool[torch.randperm(pool.numel(), generator=gen)[:max_shift_pixels]]
+    Xs = X[pool]
+    Z = Xs[farthest_point_seeds(Xs, num_seeds, gen)]
+    Z = shift_seeds(Xs, Z, kappa, iters)
+    seed_label = merge_seeds(Z, merge_dist)
+    # every pixel takes the label of its nearest seed (in chunks to bound memory at full resolution)
+    labels = torch.empty(n, dtype=torch.long)
+    for s in range(0, n, 65536):
+        labels[s:s + 65536] = seed_label[torch.argmax(X[s:s + 65536] @ Z.t(), dim=1)]
+    labels[~finite] = -1
+    return relabel_clusters(labels, valid_flat, min_valid_fraction, min_pixels).reshape(H, W)
+
+
+def relabel_clusters(
+    labels: torch.Tensor, valid: torch.Tensor, min_valid_fraction: float = 0.8, min_pixels: int = 0
+) -> torch.Tensor:
+    """Flat cluster ids (>= 0; -1 = no cluster) -> 0 for the largest cluster and the dropped ones, 1..N by size."""
+    out = torch.zeros_like(labels)
+    ok = labels >= 0
+    if not bool(ok.any()):
+        return out
+    ids, inverse, counts = torch.unique(labels[ok], return_inverse=True, return_counts=True)
+    valid_counts = torch.zeros(len(ids), dtype=torch.long).index_add_(0, inverse, valid[ok].long())
+    frac = valid_counts.float() / counts.float()
+    keep = (frac >= min_valid_fraction) & (counts >= min_pixels)
+    keep[torch.argmax(counts)] = False  # largest cluster -> background
+    order = sorted(torch.nonzero(keep).squeeze(1).tolist(), key=lambda i: (-int(counts[i]), i))
+    new_id = torch.zeros(len(ids), dtype=torch.long)
+    for rank, i in enumerate(order, start=1):
+        new_id[i] = rank
+    out[ok] = new_id[inverse]
+    return out

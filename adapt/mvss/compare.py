@@ -1,0 +1,199 @@
+"""The paper's Table I / Table II on the synthetic target benchmark (`mvss compare`).
+
+Rows (Table I): the pretrained network, the supervised network (trained with
+target labels, D's checkpoint), MVSS self-supervised with each pose source, and
+MVSS without the dense loss. Table II: MVSS with the default pose source at
+several frame gaps. Every MVSS row adapts the pretrained network in one online
+pass over the "adapt" scenes (all of them, one after the other) and is
+evaluated on those scenes and on the held-out target scenes (never seen).
+
+Scenes are rendered in memory with `mvss_geo.synth` using the scene seeds of the
+GraspNet-layout writer (adapt ids 0.., held-out ids 100..). Each finished row
+is saved to OUT/rows/NAME.json, so an interrupted compare resumes where it stopped.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter
+from adapt.mvss.config import AdaptConfig
+from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
+from adapt.mvss.trainer import adapt
+from mvss_geo.errors import ConfigError
+from mvss_geo.io_utils import atomic_write_json
+
+log = logging.getLogger(__name__)
+
+ALL_POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "sfm")
+ALL_GAPS = (1, 4, 7, 10, 13, 16)
+
+
+@dataclass
+class CompareConfig:
+    """Size of the benchmark and the rows to run. Defaults: the reduced form (see docs/adaptation.md)."""
+
+    seed: int = 0
+    adapt_scenes: int = 2
+    heldout_scenes: int = 2
+    frames: int = 64
+    render_size: tuple[int, int] = (320, 240)
+    poses: tuple[str, ...] = ("gt", "posegraph")
+    default_pose: str = "posegraph"
+    gaps: tuple[int, ...] = (1, 10, 16)
+    no_dense: bool = True
+    eval_every: int = 4
+    eval_max_frames: Optional[int] = 16
+    weights: Optional[str] = None
+    supervised_weights: Optional[str] = None
+    adapt: dict = field(default_factory=dict)   # AdaptConfig overrides shared by every MVSS row
+    overlays: int = 3
+
+    @classmethod
+    def full(cls, **kw) -> "CompareConfig":
+        """The full form: 8 + 8 scenes of 256 frames at 640x480, every pose source, every gap."""
+        base = dict(adapt_scenes=8, heldout_scenes=8, frames=256, render_size=(640, 480), poses=ALL_POSES,
+                    gaps=ALL_GAPS, eval_every=8, eval_max_frames=None)
+        base.update(kw)
+        return cls(**base)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["render_size"] = list(self.render_size)
+        return d
+
+
+def render_benchmark(cfg: CompareConfig, progress: bool = False) -> tuple[list, list]:
+    """(adapt sequences, held-out sequences) rendered in memory."""
+    from mvss_geo.datasets.graspnet_writer import scene_seed, split_scene_ids
+    from mvss_geo.synth import SynthConfig, render_sequence
+
+    synth = SynthConfig.for_domain("target")
+    out = []
+    for split, n in (("adapt", cfg.adapt_scenes), ("heldout", cfg.heldout_scenes)):
+        seqs = []
+        ids = split_scene_ids("target", split, n)
+        it = ids
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(ids, desc=f"render {split}", unit="scene")
+        for sid in it:
+            seq = render_sequence(synth, scene_seed(cfg.seed, "target", sid), cfg.frames, tuple(cfg.render_size))
+            seq.name = f"target-{split}-{sid:04d}"
+            seqs.append(seq)
+        out.append(seqs)
+    return out[0], out[1]
+
+
+def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
+    """(row name, AdaptConfig overrides or None for the un-adapted rows) in report order."""
+    rows: list[tuple[str, Optional[dict]]] = [("pretrained", None), ("supervised", None)]
+    for p in cfg.poses:
+        rows.append((f"mvss-{p}", {"pose": p}))
+    if cfg.no_dense:
+        rows.append((f"mvss-{cfg.default_pose}-nodense", {"pose": cfg.default_pose, "w_dense": 0.0}))
+    default_gap = AdaptConfig().gap
+    for g in cfg.gaps:
+        if g != cfg.adapt.get("gap", default_gap):
+            rows.append((f"mvss-{cfg.default_pose}-gap{g}", {"pose": cfg.default_pose, "gap": g}))
+    return rows
+
+
+def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
+                on_row: Optional[Callable[[dict], None]] = None) -> dict:
+    """Run every row of `cfg` (skipping rows already in OUT/rows) and return the report dict."""
+    out_dir = Path(out_dir)
+    (out_dir / "rows").mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out_dir / "compare_config.json", cfg.to_dict())
+    t0 = time.perf_counter()
+    adapt_seqs, held_seqs = render_benchmark(cfg, progress)
+    render_s = time.perf_counter() - t0
+    weights = cfg.weights or str(DEFAULT_WEIGHTS)
+    sup = cfg.supervised_weights or str(SUPERVISED_WEIGHTS)
+    rows = []
+    for name, overrides in row_plan(cfg):
+        path = out_dir / "rows" / f"{name}.json"
+        if path.is_file():
+            row = json.loads(path.read_text())
+            if row.get("compare_config") == cfg.to_dict():
+                rows.append(row)
+                continue
+        if name == "supervised" and not Path(sup).is_file():
+            log.warning("no supervised checkpoint at %s: row skipped", sup)
+            continue
+        row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
+                       adapt_seqs, held_seqs, out_dir, progress)
+        row["compare_config"] = cfg.to_dict()
+        atomic_write_json(path, row)
+        rows.append(row)
+        if on_row:
+            on_row(row)
+    report = {"config": cfg.to_dict(), "render_seconds": render_s, "rows": rows,
+              "scenes": {"adapt": [s.name for s in adapt_seqs], "heldout": [s.name for s in held_seqs]}}
+    report["targets"] = targets(rows, cfg)
+    return report
+
+
+def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held_seqs, out_dir: Path,
+             progress: bool) -> dict:
+    seg = load_segmenter(weights)
+    row: dict = {"name": name, "weights": weights}
+    if overrides is not None:
+        acfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
+        log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
+        res = adapt(adapt_seqs, seg, acfg, out_dir=out_dir / "runs" / name, resume=True, progress=progress,
+                    meta={"command": "mvss compare", "row": name})
+        row["adapt_config"] = acfg.to_dict()
+        row["run"] = res.as_dict()
+        if acfg.pose == "sfm":
+            from adapt.mvss.sfm import track_all
+
+            row["ate_m"] = mean_ate(track_all(res, adapt_seqs), adapt_seqs)
+        elif acfg.pose != "gt":
+            row["ate_m"] = mean_ate(res.trajectories, adapt_seqs)
+        else:
+            row["ate_m"] = 0.0
+    t0 = time.perf_counter()
+    row["adapted_scenes"] = summarize(evaluate_segmenter(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["heldout_scenes"] = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["eval_seconds"] = time.perf_counter() - t0
+    if cfg.overlays:
+        from adapt.mvss.report import write_overlays
+
+        row["overlays"] = write_overlays(seg, held_seqs[0], out_dir / "overlays" / name, cfg.overlays)
+    log.info("row %s: held-out Overlap F %.1f, Boundary F %.1f", name, row["heldout_scenes"]["overlap_f"],
+             row["heldout_scenes"]["boundary_f"])
+    return row
+
+
+def targets(rows: list[dict], cfg: CompareConfig) -> dict:
+    """The issue's targets on held-out scenes: gap recovered, boundary change, geometric vs gt pose."""
+    by = {r["name"]: r for r in rows}
+    out: dict = {}
+    pre, sup = by.get("pretrained"), by.get("supervised")
+    mv, gt = by.get(f"mvss-{cfg.default_pose}"), by.get("mvss-gt")
+    for split in ("heldout_scenes", "adapted_scenes"):
+        t: dict = {}
+        if pre and sup and mv:
+            gap = sup[split]["overlap_f"] - pre[split]["overlap_f"]
+            t["overlap_f_gap_recovered"] = (mv[split]["overlap_f"] - pre[split]["overlap_f"]) / gap if gap > 0 else None
+        if pre and mv:
+            t["boundary_f_change"] = mv[split]["boundary_f"] - pre[split]["boundary_f"]
+            t["overlap_f_change"] = mv[split]["overlap_f"] - pre[split]["overlap_f"]
+        if mv and gt:
+            t["geometric_minus_gt_overlap_f"] = mv[split]["overlap_f"] - gt[split]["overlap_f"]
+        out[split] = t
+    if mv:
+        out["pairs_per_second"] = mv["run"]["pairs_per_second"]
+        out["peak_rss_mb"] = mv["run"]["peak_rss_mb"]
+        out["seconds_by_stage"] = mv["run"]["seconds_by_stage"]
+    return out

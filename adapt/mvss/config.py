@@ -1,0 +1,77 @@
+"""Options of one MVSS adaptation run; unknown keys are rejected, the effective config is saved with the run."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from mvss_geo.errors import ConfigError
+
+
+@dataclass
+class AdaptConfig:
+    """Every knob of `adapt.mvss.trainer.adapt` (defaults: the paper, section IV-B, unless noted)."""
+
+    # --- pose source
+    pose: str = "posegraph"            # gt | posegraph | rgbd | icp | kiss | model | sfm
+    pose_options: dict = field(default_factory=dict)  # keyword options of the backend
+    pose_check: str = "trajectory"     # validity of a pair: "trajectory" flags or "fb" (see adapt.mvss.poses)
+    fb_max_translation_m: float = 0.05
+    fb_max_rotation_rad: float = 0.1
+    # --- pair sampling (one online pass)
+    gap: int = 10
+    stride: int = 1
+    max_pairs_per_sequence: Optional[int] = None
+    # --- association
+    iou_threshold: float = 0.2         # lambda
+    iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min
+    # --- losses
+    w_mvss: float = 0.3
+    w_dense: float = 0.3
+    w_intra: float = 10.0
+    w_pose: float = 10.0               # sfm only
+    tau: float = 0.5
+    dense_anchors: int = 256
+    dense_negatives: int = 256
+    dense_hard_threshold: float = 0.99
+    intra_alpha: float = 0.02
+    intra_pixels: int = 1000
+    # --- optimiser
+    lr: float = 1e-4                   # ours (the paper's 1e-5 is for ResNet-34 UCN); see docs/adaptation.md
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0
+    pose_lr: Optional[float] = None    # sfm: learning rate of the pose network (None: lr)
+    # --- run
+    seed: int = 0
+    checkpoint_every: int = 50         # steps; 0 = only at the end
+    size: Optional[tuple[int, int]] = None  # network input (W, H); None: the checkpoint's segmenter size
+
+    def __post_init__(self) -> None:
+        if self.gap < 1 or self.stride < 1:
+            raise ConfigError(f"adapt config: gap ({self.gap}) and stride ({self.stride}) must be >= 1")
+        if self.iou_direction not in ("both", "rt", "tr", "min"):
+            raise ConfigError(f"adapt config: iou_direction must be both|rt|tr|min, got {self.iou_direction!r}")
+        if self.pose_check not in ("trajectory", "fb"):
+            raise ConfigError(f"adapt config: pose_check must be trajectory|fb, got {self.pose_check!r}")
+        if not self.lr > 0:
+            raise ConfigError(f"adapt config: lr must be > 0, got {self.lr}")
+        self.betas = tuple(self.betas)
+        if self.size is not None:
+            self.size = (int(self.size[0]), int(self.size[1]))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "AdaptConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"adapt config: unknown option(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> "AdaptConfig":
+        return self.from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["betas"] = list(self.betas)
+        d["size"] = None if self.size is None else list(self.size)
+        return d

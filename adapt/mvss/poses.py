@@ -1,0 +1,168 @@
+"""Relative poses of the MVSS frame pairs, from a pose source chosen by name (`--pose`).
+
+- "gt": the sequence's ground-truth poses (an upper bound; needs `gt_poses`).
+- geometric backends ("posegraph", "rgbd", "icp", "kiss", "model", ... anything
+  `odometry.registry` knows): the whole sequence is tracked once
+  (`PoseSource.track`), then each pair's T_t_r is read off the trajectory.
+  Validity (`check`):
+    "trajectory" (default): the pair is valid when the trajectory flags every frame
+      from r to t as reliable. Free: the pose the pair uses is the tracked one, and
+      the backends already reject lost frames while tracking.
+    "fb": the paper's forward-backward test on the pair itself:
+      `PoseSource.estimate_checked(frame_r, frame_t, init=trajectory's T_t_r)`
+      (two extra registrations per pair); the pair uses the checked forward estimate.
+- "sfm": the learned SfMLearner pose network (`adapt.pose`), trained jointly with
+  L_pose as the paper; see `SfMPairPoses`.
+
+A provider may carry trainable parameters (`parameters()`) and a loss
+(`pose_loss(...)`) that the trainer adds with lambda_pose, and state for resume.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from mvss_geo.errors import ConfigError, DataError
+from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.geometry import relative_pose
+from odometry.base import RelativePose, Trajectory
+
+log = logging.getLogger(__name__)
+
+CHECKS = ("trajectory", "fb")
+
+
+@dataclass
+class PairPose:
+    """T_t_r of one pair (maps points of camera r into camera t) and whether it may be used."""
+
+    T_t_r: np.ndarray
+    valid: bool
+    reason: str = ""
+
+
+class PairPoses:
+    """Base provider: `prepare(seq_index, sequence)` once per sequence, then `pair(...)` per step."""
+
+    name = "base"
+
+    def __init__(self) -> None:
+        self.trajectories: dict[int, Trajectory] = {}
+        self.seconds_prepare: float = 0.0
+
+    def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
+        """Called before the first pair of a sequence (tracking happens here)."""
+
+    def pair(self, seq_index: int, sequence: RGBDSequence, r: int, t: int,
+             frame_r: RGBDFrame, frame_t: RGBDFrame) -> PairPose:
+        raise NotImplementedError
+
+    # trainable providers override these
+    def parameters(self) -> list:
+        return []
+
+    def pose_loss(self, frame_r: RGBDFrame, frame_t: RGBDFrame):
+        return None
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+class GTPairPoses(PairPoses):
+    """Ground-truth relative poses."""
+
+    name = "gt"
+
+    def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
+        gt = sequence.gt_poses
+        if gt is None:
+            raise DataError(f"{sequence.name or sequence.path}: --pose gt needs ground-truth poses, the sequence has none")
+        valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1)
+        self.trajectories[seq_index] = Trajectory(gt, sequence.timestamps, valid,
+                                                  ["" if v else "no gt pose" for v in valid], sequence.frame_names)
+
+    def pair(self, seq_index, sequence, r, t, frame_r, frame_t) -> PairPose:
+        traj = self.trajectories[seq_index]
+        if not (traj.valid[r] and traj.valid[t]):
+            return PairPose(np.full((4, 4), np.nan), False, "no gt pose")
+        return PairPose(relative_pose(traj.T_world_cam[r], traj.T_world_cam[t]), True)
+
+
+class TrackedPairPoses(PairPoses):
+    """Relative poses from a geometric pose source's trajectory (see the module docstring)."""
+
+    def __init__(self, name: str, check: str = "trajectory", options: Optional[dict] = None,
+                 max_translation_m: float = 0.05, max_rotation_rad: float = 0.1) -> None:
+        super().__init__()
+        if check not in CHECKS:
+            raise ConfigError(f"pose check must be one of {CHECKS}, got {check!r}")
+        from odometry.registry import create
+
+        self.name = name
+        self.source = create(name, **(options or {}))
+        self.check = check
+        self.max_translation_m = max_translation_m
+        self.max_rotation_rad = max_rotation_rad
+
+    def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
+        cached = None if cache_dir is None else Path(cache_dir) / f"trajectory_{seq_index:03d}_{self.name}.npz"
+        if cached is not None and cached.is_file():
+            self.trajectories[seq_index] = load_trajectory(cached)
+            return
+        t0 = time.perf_counter()
+        traj = self.source.track(sequence, progress=False)
+        self.seconds_prepare += time.perf_counter() - t0
+        self.trajectories[seq_index] = traj
+        if cached is not None:
+            save_trajectory(cached, traj)
+
+    def pair(self, seq_index, sequence, r, t, frame_r, frame_t) -> PairPose:
+        traj = self.trajectories[seq_index]
+        T_t_r = traj.relative(r, t)
+        bad = [i for i in range(r, t + 1) if not traj.valid[i]]
+        if self.check == "trajectory":
+            if bad:
+                reason = traj.reasons[bad[0]] if bad[0] < len(traj.reasons) else "unreliable"
+                return PairPose(T_t_r, False, f"frame {bad[0]}: {reason or 'unreliable'}")
+            return PairPose(T_t_r, bool(np.all(np.isfinite(T_t_r))))
+        rel: RelativePose = self.source.estimate_checked(
+            frame_r, frame_t, T_t_r if np.all(np.isfinite(T_t_r)) else None,
+            self.max_translation_m, self.max_rotation_rad)
+        return PairPose(rel.T_b_a, bool(rel.valid and np.all(np.isfinite(rel.T_b_a))), rel.reason)
+
+
+def save_trajectory(path: Path, traj: Trajectory) -> None:
+    import io
+
+    from mvss_geo.io_utils import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, T_world_cam=traj.T_world_cam, timestamps=traj.timestamps, valid=traj.valid,
+             reasons=np.array(list(traj.reasons) or [""] * len(traj), dtype=str),
+             ms_per_frame=np.asarray(traj.ms_per_frame, dtype=np.float64))
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_trajectory(path: Path) -> Trajectory:
+    with np.load(path) as z:
+        return Trajectory(z["T_world_cam"], z["timestamps"], z["valid"].astype(bool),
+                          [str(s) for s in z["reasons"]], [], z["ms_per_frame"])
+
+
+def build_pair_poses(name: str, check: str = "trajectory", options: Optional[dict] = None, **kwargs) -> PairPoses:
+    """The provider for `--pose NAME`."""
+    if name == "gt":
+        return GTPairPoses()
+    if name == "sfm":
+        from adapt.mvss.sfm import SfMPairPoses
+
+        return SfMPairPoses(check=check, options=options, **kwargs)
+    return TrackedPairPoses(name, check, options)

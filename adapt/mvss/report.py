@@ -1,0 +1,171 @@
+"""Report of `mvss compare`: Markdown + JSON + PNG plots, and segmentation overlays."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from mvss_geo.io_utils import atomic_imwrite, atomic_write_json, atomic_write_text
+
+KEYS = ("overlap_p", "overlap_r", "overlap_f", "boundary_p", "boundary_r", "boundary_f")
+
+
+# ------------------------------------------------------------------ overlays
+def colorize(labels: np.ndarray) -> np.ndarray:
+    """H x W labels -> H x W x 3 uint8, a fixed colour per label id, background black, ignore grey."""
+    rng = np.random.default_rng(12345)
+    lut = rng.integers(60, 255, size=(int(max(labels.max(), 0)) + 2, 3)).astype(np.uint8)
+    lut[0] = 0
+    out = lut[np.clip(labels, 0, None)]
+    out[labels < 0] = 128
+    return out
+
+
+def overlay(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndarray:
+    """Colour labels blended over the image (background left as the image)."""
+    col = colorize(labels).astype(np.float32)
+    img = rgb.astype(np.float32)
+    m = (labels != 0)[..., None]
+    return np.where(m, (1 - alpha) * img + alpha * col, img).clip(0, 255).astype(np.uint8)
+
+
+def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3) -> list[str]:
+    """For `n` frames spread over `sequence`: image | ground truth | prediction, one PNG each."""
+    idx = np.linspace(0, len(sequence) - 1, n).round().astype(int) if n > 1 else [0]
+    paths = []
+    frames = [sequence[int(i)] for i in idx]
+    preds = segmenter.segment_batch(frames)
+    for i, f, p in zip(idx, frames, preds):
+        gt = f.labels if f.labels is not None else np.zeros_like(p)
+        panel = np.concatenate([f.rgb, overlay(f.rgb, gt), overlay(f.rgb, p)], axis=1)
+        path = Path(out_dir) / f"{sequence.name}_{int(i):04d}.png"
+        atomic_imwrite(path, panel)
+        paths.append(str(path))
+    return paths
+
+
+# --------------------------------------------------------------------- plots
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_f_per_row(rows: list[dict], path: Path) -> None:
+    plt = _plt()
+    names = [r["name"] for r in rows]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(names) + 2), 4))
+    for k, (split, key, off) in enumerate([("heldout_scenes", "overlap_f", -0.3), ("heldout_scenes", "boundary_f", -0.1),
+                                           ("adapted_scenes", "overlap_f", 0.1), ("adapted_scenes", "boundary_f", 0.3)]):
+        ax.bar(x + off, [r[split][key] for r in rows], 0.2,
+               label=f"{key.replace('_', ' ')} ({split.split('_')[0]})")
+    ax.set_xticks(x, names, rotation=30, ha="right")
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    ax.set_title("Segmentation F per row (synthetic target benchmark)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_ate(rows: list[dict], path: Path) -> None:
+    plt = _plt()
+    pose_rows = [r for r in rows if r.get("ate_m") is not None and "gap" not in r["name"] and "nodense" not in r["name"]]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar([r["name"].replace("mvss-", "") for r in pose_rows], [100 * r["ate_m"] for r in pose_rows])
+    ax.set_ylabel("ATE RMSE (cm)")
+    ax.set_title("Pose source accuracy on the adapted scenes")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_gap_sweep(rows: list[dict], path: Path) -> None:
+    pts = sorted((r["adapt_config"]["gap"], r["heldout_scenes"]["overlap_f"], r["heldout_scenes"]["boundary_f"])
+                 for r in rows if r.get("adapt_config"))
+    if not pts:
+        return
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    g, of, bf = zip(*pts)
+    ax.plot(g, of, "o-", label="Overlap F")
+    ax.plot(g, bf, "s-", label="Boundary F")
+    ax.set_xlabel("frame gap")
+    ax.set_ylabel("% (held-out scenes)")
+    ax.legend()
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    from mvss_geo.io_utils import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ markdown
+def _table(rows: list[dict], split: str) -> list[str]:
+    lines = ["| row | Overlap P | R | F | Boundary P | R | F | ATE (cm) | pairs/s |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        s = r[split]
+        ate = "" if r.get("ate_m") is None else f"{100 * r['ate_m']:.2f}"
+        pps = f"{r['run']['pairs_per_second']:.2f}" if r.get("run") else ""
+        lines.append(f"| {r['name']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + f" | {ate} | {pps} |")
+    return lines
+
+
+def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, str]:
+    """report.json, report.md and the plots into out_dir; returns their paths."""
+    out_dir = Path(out_dir)
+    rows = report["rows"]
+    default_pose = report["config"]["default_pose"]
+    paths = {"json": str(atomic_write_json(out_dir / "report.json", report))}
+    plot_f_per_row(rows, out_dir / "f_per_row.png")
+    plot_ate(rows, out_dir / "ate_per_pose.png")
+    gap_rows = [r for r in rows if r["name"] == f"mvss-{default_pose}" or r["name"].startswith(f"mvss-{default_pose}-gap")]
+    plot_gap_sweep(gap_rows, out_dir / "gap_sweep.png")
+    cfg = report["config"]
+    t = report["targets"]
+    md = ["# MVSS comparison on the synthetic target benchmark", ""]
+    if command:
+        md += [f"Command: `{command}`", ""]
+    md += [f"{cfg['adapt_scenes']} adapted + {cfg['heldout_scenes']} held-out target scenes of {cfg['frames']} frames "
+           f"at {cfg['render_size'][0]}x{cfg['render_size'][1]}; evaluation every {cfg['eval_every']} frames "
+           f"(at most {cfg['eval_max_frames']} per scene). Numbers in percent.", "",
+           "## Table I, held-out target scenes (never adapted on)", ""] + _table(rows, "heldout_scenes")
+    md += ["", "## Table I, the adapted scenes (labels never used)", ""] + _table(rows, "adapted_scenes")
+    if gap_rows:
+        md += ["", f"## Table II, frame gap ({default_pose} poses), held-out scenes", "",
+               "| gap | Overlap P | R | F | Boundary P | R | F |", "|---|---|---|---|---|---|---|"]
+        for r in sorted(gap_rows, key=lambda r: r["adapt_config"]["gap"]):
+            s = r["heldout_scenes"]
+            md.append(f"| {r['adapt_config']['gap']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + " |")
+    md += ["", "## Targets", ""]
+    for split in ("heldout_scenes", "adapted_scenes"):
+        tt = t.get(split, {})
+        rec = tt.get("overlap_f_gap_recovered")
+        md.append(f"- {split.replace('_', ' ')}: Overlap-F gap recovered "
+                  f"{'n/a' if rec is None else f'{100 * rec:.0f} %'} (target >= 75 %); "
+                  f"Overlap F change {tt.get('overlap_f_change', float('nan')):+.1f}; "
+                  f"Boundary F change {tt.get('boundary_f_change', float('nan')):+.1f}; "
+                  f"{default_pose} minus gt poses {tt.get('geometric_minus_gt_overlap_f', float('nan')):+.1f} F points "
+                  "(target within 1.5)")
+    if "pairs_per_second" in t:
+        md.append(f"- speed ({default_pose}, end to end incl. tracking): {t['pairs_per_second']:.2f} pairs/s; "
+                  "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in t["seconds_by_stage"].items()))
+        md.append(f"- peak memory of the compare process: {t['peak_rss_mb']:.0f} MB")
+    md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`; overlays (image | gt | prediction): "
+           "`overlays/ROW/`.", ""]
+    paths["md"] = str(atomic_write_text(out_dir / "report.md", "\n".join(md)))
+    return paths

@@ -1,0 +1,30 @@
+"""Learned pose source: the SfMLearner PoseExpNet trained by view synthesis through sensor depth.
+
+Public API (imported lazily, so `adapt.pose.baselines` stays torch-free):
+    PoseExpNet, pose_vec_to_mat                 (network)
+    PoseLossConfig, PoseLossOutput, pose_loss, photometric_loss, explainability_loss   (losses)
+    prepare_frame, pair_batch, frame_pair_batch (data)
+    TrainConfig, train_pose                     (train)
+    save_checkpoint, load_checkpoint, load_network (checkpoint)
+    SfMPoseSource                               (source)
+"""
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "PoseExpNet": "network", "pose_vec_to_mat": "network",
+    "PoseLossConfig": "losses", "PoseLossOutput": "losses", "pose_loss": "losses",
+    "photometric_loss": "losses", "explainability_loss": "losses",
+    "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PreparedFrame": "data",
+    "TrainConfig": "train", "train_pose": "train",
+    "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_network": "checkpoint",
+    "SfMPoseSource": "source",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"adapt.pose.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'adapt.pose' has no attribute {name!r}")

@@ -1,0 +1,122 @@
+"""ATE of the learned pose source as the number of training frames grows (the paper's Fig. 4).
+
+For each prefix length n a fresh network (same seed, same number of steps) is
+trained on frames [0, n) of the sequence, without labels, and the trajectory it
+gives for the evaluation frames is scored by SE(3)-aligned ATE against the
+ground truth. The identity and constant-velocity baselines are scored on the
+same frames.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from typing import Optional, Sequence
+
+import numpy as np
+
+from mvss_geo.datasets import SubsetSequence
+from mvss_geo.errors import ConfigError, TrajectoryError
+from mvss_geo.frame import RGBDSequence
+from mvss_geo.metrics.trajectory import ate
+from adapt.pose.baselines import ConstantVelocityPoseSource, IdentityPoseSource
+from adapt.pose.data import FrameCache
+from adapt.pose.source import SfMPoseSource
+from adapt.pose.train import TrainConfig, train_pose
+
+log = logging.getLogger(__name__)
+
+
+def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
+    """SE(3)-aligned ATE RMSE (metres) of poses in correspondence with the sequence's ground truth.
+
+    mvss_geo.metrics.ate (like evo) refuses degenerate estimates (all positions equal, as the
+    identity baseline's, or collinear). The SE(3)-aligned minimum still exists there (the
+    rotation is merely not unique), so it is computed directly by an SVD without that check.
+    """
+    gt = sequence.gt_poses
+    if gt is None:
+        raise ConfigError(f"{sequence.name or sequence.path}: no ground-truth poses to compute ATE against")
+    try:
+        return float(ate(gt, T_world_cam, align="se3").stats.rmse)
+    except TrajectoryError:
+        ok = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1) & np.all(np.isfinite(T_world_cam.reshape(len(gt), -1)), axis=1)
+        y, x = gt[ok, :3, 3], T_world_cam[ok, :3, 3]
+        xc, yc = x - x.mean(0), y - y.mean(0)
+        U, _, Vt = np.linalg.svd(yc.T @ xc)
+        S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0])
+        err = yc - xc @ (U @ S @ Vt).T
+        return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
+
+
+def pose_curve(
+    sequence: RGBDSequence,
+    prefixes: Sequence[int],
+    cfg: TrainConfig,
+    eval_indices: Optional[Sequence[int]] = None,
+    progress: bool = False,
+) -> dict:
+    """Train on growing prefixes and score each network by ATE.
+
+    Args:
+        sequence: an RGB-D sequence with ground truth (used only for scoring).
+        prefixes: numbers of training frames, increasing; each <= len(sequence).
+        cfg: training options (cfg.max_frames is replaced by the prefix).
+        eval_indices: frames whose trajectory is scored (default: the whole sequence).
+    Returns:
+        {"points": [{"frames", "ate_m", "invalid_frames", "train_s", "final_loss"}], "identity_ate_m",
+         "constvel_ate_m", "eval_frames", "config"}
+    """
+    prefixes = sorted(int(p) for p in prefixes)
+    if not prefixes or prefixes[0] < cfg.min_gap + 1 or prefixes[-1] > len(sequence):
+        raise ConfigError(f"prefixes must lie in [{cfg.min_gap + 1}, {len(sequence)}], got {prefixes}")
+    ev = SubsetSequence(sequence, eval_indices) if eval_indices is not None else sequence
+    full = FrameCache([sequence], cfg.size, prefixes[-1])
+    out = {"eval_frames": len(ev), "config": cfg.to_dict(), "points": [],
+           "identity_ate_m": trajectory_ate(ev, IdentityPoseSource().track(ev).T_world_cam),
+           "constvel_ate_m": trajectory_ate(ev, ConstantVelocityPoseSource().track(ev).T_world_cam)}
+    for n in prefixes:
+        c = copy.deepcopy(cfg)
+        c.max_frames = n
+        cache = copy.copy(full)
+        cache.frames = [full.frames[0][:n]]
+        t0 = time.perf_counter()
+        res = train_pose([sequence], c, cache=cache, progress=progress)
+        train_s = time.perf_counter() - t0
+        traj = SfMPoseSource(net=res.net, size=cfg.size).track(ev)
+        point = {"frames": n, "ate_m": trajectory_ate(ev, traj.T_world_cam),
+                 "invalid_frames": int((~traj.valid).sum()), "train_s": train_s,
+                 "final_loss": res.history[-1]["loss"] if res.history else float("nan")}
+        log.info("prefix %d: ATE %.4f m (%d frames flagged), %.0f s", n, point["ate_m"], point["invalid_frames"], train_s)
+        out["points"].append(point)
+    return out
+
+
+def plot_curve(result: dict, path, title: str = "") -> None:
+    """ATE against training frames, with the baselines as horizontal lines (PNG, written atomically)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mvss_geo.io_utils import atomic_write_bytes
+
+    xs = [p["frames"] for p in result["points"]]
+    ys = [p["ate_m"] * 100 for p in result["points"]]
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
+    ax.plot(xs, ys, "o-", label="sfm (PoseExpNet)")
+    ax.axhline(result["identity_ate_m"] * 100, color="gray", ls="--", label="identity")
+    ax.axhline(result["constvel_ate_m"] * 100, color="tab:red", ls=":", label="constant velocity (GT 0->1)")
+    ax.set_xlabel("training frames seen")
+    ax.set_ylabel("ATE RMSE (cm, SE(3)-aligned)")
+    ax.set_xscale("log")
+    ax.set_title(title or f"{result['eval_frames']} evaluation frames")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

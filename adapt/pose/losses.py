@@ -1,0 +1,204 @@
+"""L_pose of the paper (eq. 1-2) with the sensor depth of the target, and its known improvements.
+
+Per scale l (1, 1/2, 1/4, 1/8): images area-downsampled, the target depth
+downsampled as the mean of its valid pixels, K scaled; the reference is warped
+into the target view with the predicted T_ref_tgt, and
+
+    L_vs^l  = sum_p E(p) M(p) err(p) / sum_p M(p)      (M: valid depth, in view[, auto-mask])
+    L_reg^l = mean_p BCE(E(p), 1) = mean_p -log E(p)
+    L_pose  = sum_l L_vs^l + lambda_e L_reg^l          (lambda_e = 0.2)
+
+err is |I_t - warp(I_r)| averaged over RGB in [0, 1] ("l1", the paper) or
+0.85 (1 - SSIM)/2 + 0.15 L1 ("ssim", Monodepth2). Normalising by the valid
+pixel count (SfmLearner-Pytorch takes the mean over all pixels, which rewards
+poses that push the view out of the image) is a choice of this implementation.
+Auto-masking (Monodepth2) drops pixels whose unwarped error |I_t - I_r| is
+already below the warped one (static camera, textureless or moving content).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Optional, Sequence
+
+import torch
+import torch.nn.functional as F
+
+from adapt.pose.network import PoseExpNet, pose_vec_to_mat
+from adapt.pose.warp import inverse_warp, scale_K
+
+
+@dataclass
+class PoseLossConfig:
+    """Options of L_pose. Defaults: the paper's loss (L1, explainability on, 4 scales, no auto-mask).
+
+    Attributes:
+        photometric: "l1" (paper) or "ssim" (0.85 SSIM + 0.15 L1).
+        lambda_e: weight of the explainability regulariser (paper 0.2).
+        use_exp: weight the photometric error with the predicted masks (paper: yes).
+        auto_mask: Monodepth2 auto-masking of pixels the identity warp already explains.
+        scales: how many of the 4 scales to use (finest first).
+        min_depth_valid: fraction of valid depth pixels a downsampled pixel needs to keep a depth.
+    """
+
+    photometric: str = "l1"
+    lambda_e: float = 0.2
+    use_exp: bool = True
+    auto_mask: bool = False
+    scales: int = 4
+    min_depth_valid: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.photometric not in ("l1", "ssim"):
+            raise ValueError(f"photometric must be 'l1' or 'ssim', got {self.photometric!r}")
+        if not 1 <= self.scales <= 4:
+            raise ValueError(f"scales must be 1..4, got {self.scales}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class PoseLossOutput:
+    """Result of `pose_loss`.
+
+    Attributes:
+        loss: scalar tensor L_pose (differentiable w.r.t. the network).
+        pose_vec: [B x 6] predicted [t, r] of T_ref_tgt (with grad).
+        T_ref_tgt: [B x 4 x 4] the same as matrices (detached).
+        stats: floats for logging: "photo" (sum over scales of L_vs), "reg", "valid" (share of
+            full-scale pixels used), "mask" (mean full-scale explainability).
+    """
+
+    loss: torch.Tensor
+    pose_vec: torch.Tensor
+    T_ref_tgt: torch.Tensor
+    stats: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- pieces
+def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Per-pixel SSIM over 3x3 windows with reflection padding (Monodepth2), [B x C x H x W] in [0, 1]."""
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    x, y = F.pad(x, (1, 1, 1, 1), mode="reflect"), F.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
+    s_x = F.avg_pool2d(x * x, 3, 1) - mu_x ** 2
+    s_y = F.avg_pool2d(y * y, 3, 1) - mu_y ** 2
+    s_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    n = (2 * mu_x * mu_y + c1) * (2 * s_xy + c2)
+    d = (mu_x ** 2 + mu_y ** 2 + c1) * (s_x + s_y + c2)
+    return (n / d).clamp(-1, 1)
+
+
+def photometric_error(a: torch.Tensor, b: torch.Tensor, kind: str = "l1") -> torch.Tensor:
+    """[B x 1 x H x W] per-pixel error between two [B x 3 x H x W] images in [0, 1]."""
+    l1 = (a - b).abs().mean(1, keepdim=True)
+    if kind == "l1":
+        return l1
+    return 0.85 * ((1 - ssim(a, b)) / 2).mean(1, keepdim=True) + 0.15 * l1
+
+
+def downsample_depth(depth: torch.Tensor, size: tuple[int, int], min_valid: float = 0.5) -> torch.Tensor:
+    """Area-downsample [B x 1 x H x W] depth, averaging valid (> 0) pixels only; 0 where too few are valid."""
+    if tuple(depth.shape[-2:]) == tuple(size):
+        return depth
+    valid = (depth > 0).to(depth.dtype)
+    s = F.interpolate(depth * valid, size=size, mode="area")
+    n = F.interpolate(valid, size=size, mode="area")
+    return torch.where(n >= min_valid, s / n.clamp_min(1e-6), torch.zeros_like(s))
+
+
+def explainability_loss(masks: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Sum over scales of mean BCE(mask, 1)."""
+    total = masks[0].new_zeros(())
+    for m in masks:
+        total = total + F.binary_cross_entropy(m, torch.ones_like(m))
+    return total
+
+
+def photometric_loss(
+    target: torch.Tensor,
+    ref: torch.Tensor,
+    depth_t: torch.Tensor,
+    K: torch.Tensor,
+    T_ref_tgt: torch.Tensor,
+    masks: Optional[Sequence[torch.Tensor]] = None,
+    cfg: Optional[PoseLossConfig] = None,
+) -> tuple[torch.Tensor, dict]:
+    """Multi-scale view-synthesis loss sum_l L_vs^l (eq. 1), without the regulariser.
+
+    Args:
+        target, ref: [B x 3 x H x W] RGB in [0, 1].
+        depth_t: [B x 1 x H x W] target sensor depth in metres (0 = invalid).
+        K: [B x 3 x 3] (or [3 x 3]) intrinsics at H x W.
+        T_ref_tgt: [B x 4 x 4] pose mapping target-camera points into the reference camera.
+        masks: explainability masks [B x 1 x h_l x w_l], finest first (None: weight 1, sizes
+            H/2^l rounded up like the network's).
+        cfg: loss options (photometric kind, auto_mask, number of scales).
+    Returns:
+        (loss, stats) with stats "valid" (share of full-scale pixels used).
+    """
+    cfg = cfg or PoseLossConfig()
+    b, _, h, w = target.shape
+    if K.dim() == 2:
+        K = K.expand(b, 3, 3)
+    total = target.new_zeros(())
+    stats = {}
+    for level in range(cfg.scales):
+        if masks is not None and cfg.use_exp:
+            mask = masks[level]
+            size = tuple(mask.shape[-2:])
+        else:
+            mask = None
+            size = (h, w) if level == 0 else (-(-h // 2 ** level), -(-w // 2 ** level))
+        if size == (h, w):
+            tgt_l, ref_l, d_l, K_l = target, ref, depth_t, K
+        else:
+            tgt_l = F.interpolate(target, size=size, mode="area")
+            ref_l = F.interpolate(ref, size=size, mode="area")
+            d_l = downsample_depth(depth_t, size, cfg.min_depth_valid)
+            K_l = scale_K(K, size[1] / w, size[0] / h)
+        warped, valid = inverse_warp(ref_l, d_l, T_ref_tgt, K_l)
+        err = photometric_error(tgt_l, warped, cfg.photometric)
+        if cfg.auto_mask:
+            with torch.no_grad():
+                err_id = photometric_error(tgt_l, ref_l, cfg.photometric)
+                valid = valid * (err.detach() + 1e-5 < err_id).to(valid.dtype)  # ties (static) are dropped
+        weighted = err * valid if mask is None else err * valid * mask
+        total = total + weighted.sum() / valid.sum().clamp_min(1.0)
+        if level == 0:
+            stats["valid"] = float(valid.mean())
+    return total, stats
+
+
+def pose_loss(
+    net: PoseExpNet,
+    target: torch.Tensor,
+    ref: torch.Tensor,
+    depth_t: torch.Tensor,
+    K: torch.Tensor,
+    cfg: Optional[PoseLossConfig] = None,
+) -> PoseLossOutput:
+    """L_pose (paper eq. 2) of a batch of (target, reference) pairs: runs `net` and the loss.
+
+    Args:
+        net: a PoseExpNet with n_refs = 1 (explainability decoder optional).
+        target, ref: [B x 3 x H x W] RGB in [0, 1] (the network gets them scaled to [-1, 1]).
+        depth_t: [B x 1 x H x W] (or [B x H x W]) target sensor depth, metres, 0 = invalid.
+        K: [B x 3 x 3] or [3 x 3] intrinsics at H x W.
+        cfg: PoseLossConfig (None: the paper's loss).
+    Returns:
+        PoseLossOutput with `.loss` (add lambda_pose * loss to a joint objective).
+    """
+    cfg = cfg or PoseLossConfig()
+    if depth_t.dim() == 3:
+        depth_t = depth_t[:, None]
+    pose, masks = net(target * 2 - 1, ref * 2 - 1)
+    vec = pose[:, 0]
+    T = pose_vec_to_mat(vec, net.rotation)
+    use_masks = masks if (cfg.use_exp and masks) else None
+    photo, stats = photometric_loss(target, ref, depth_t, K, T, use_masks, cfg)
+    reg = explainability_loss(masks[: cfg.scales]) if use_masks is not None else photo.new_zeros(())
+    loss = photo + cfg.lambda_e * reg
+    stats.update(photo=float(photo.detach()), reg=float(reg.detach()),
+                 mask=float(masks[0].detach().mean()) if masks else 1.0)
+    return PoseLossOutput(loss=loss, pose_vec=vec, T_ref_tgt=T.detach(), stats=stats)

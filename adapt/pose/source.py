@@ -1,0 +1,143 @@
+"""`sfm`: the learned SfMLearner pose network as an odometry pose source.
+
+Registered in the `odometry.backends` entry-point group (pyproject.toml), so
+`odometry.registry.create("sfm", weights=...)` loads it (and torch) only when asked.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from mvss_geo.errors import ConfigError, TrackingError
+from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.geometry import se3_inv
+from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
+from adapt.pose.checkpoint import load_network
+from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
+from adapt.pose.network import PoseExpNet, pose_vec_to_mat
+
+log = logging.getLogger(__name__)
+
+
+class SfMPoseSource(PoseSource):
+    """Relative poses from PoseExpNet, checked forward-backward.
+
+    Args:
+        weights: checkpoint of `mvss train-pose` (or give `net`).
+        net: an in-memory PoseExpNet (e.g. the one the adaptation trains online).
+        size: (width, height) the network runs at; default: the checkpoint's training size, else 320x240.
+        max_translation_m, max_rotation_rad: forward-backward thresholds (paper / MVSS code: 0.05 m, 0.1 rad).
+        batch_size: pairs per network call in `track`.
+        threads: torch CPU threads (None: leave torch's setting).
+    """
+
+    name = "sfm"
+
+    def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
+                 size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
+                 max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None) -> None:
+        if (weights is None) == (net is None):
+            raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
+        config: dict = {}
+        if weights is not None:
+            net, config = load_network(Path(weights))
+        if isinstance(size, str):
+            size = [int(s) for s in size.lower().replace("x", ",").split(",")]
+        self.size = tuple(int(s) for s in (size or config.get("size") or DEFAULT_SIZE))
+        if len(self.size) != 2:
+            raise ConfigError(f"sfm pose source: size must be (width, height), got {size!r}")
+        self.net = net
+        self.max_translation_m = float(max_translation_m)
+        self.max_rotation_rad = float(max_rotation_rad)
+        self.batch_size = int(batch_size)
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+
+    # ---------------------------------------------------------------- core
+    @torch.no_grad()
+    def predict(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> tuple[np.ndarray, np.ndarray]:
+        """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability)."""
+        was_training = self.net.training
+        self.net.eval()
+        tgt = torch.stack([t.rgb_float() for t, _ in pairs]) * 2 - 1
+        ref = torch.stack([r.rgb_float() for _, r in pairs]) * 2 - 1
+        pose, masks = self.net(tgt, ref)
+        self.net.train(was_training)
+        T = pose_vec_to_mat(pose[:, 0], self.net.rotation).double().numpy()
+        fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
+        return T, fit
+
+    def _relative(self, T_fwd: np.ndarray, T_bwd: np.ndarray, fit_f: float, fit_b: float) -> RelativePose:
+        fwd = RelativePose(T_fwd, True, float(fit_f))
+        bwd = RelativePose(T_bwd, True, float(fit_b))
+        return check_forward_backward(fwd, bwd, self.max_translation_m, self.max_rotation_rad)
+
+    def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
+        """T_b_a from the network (target a, reference b: its output T_ref_tgt is T_b_a).
+
+        `init_T_b_a` is ignored (the network needs no initial guess). Invalid when the
+        backward estimate (target b, reference a), inverted, disagrees by more than the thresholds.
+        """
+        a, b = prepare_frame(frame_a, self.size), prepare_frame(frame_b, self.size)
+        T, fit = self.predict([(a, b), (b, a)])
+        return self._relative(T[0], T[1], fit[0], fit[1])
+
+    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+        """Chain consecutive relative poses into camera-to-world poses.
+
+        Frames whose step fails the forward-backward check keep the forward estimate
+        (the best available) but are flagged invalid with the reason.
+        """
+        n = len(sequence)
+        if n == 0:
+            raise TrackingError(f"{sequence!r}: empty sequence")
+        gt = sequence.gt_poses
+        T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
+        poses = np.zeros((n, 4, 4))
+        poses[0] = T0
+        valid = np.ones(n, dtype=bool)
+        reasons = [""] * n
+        ms = np.zeros(n)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n, unit="frame", dynamic_ncols=True, desc="sfm")
+            bar.update(1)
+        t0 = time.perf_counter()
+        prev = prepare_frame(sequence[0], self.size)
+        ms[0] = (time.perf_counter() - t0) * 1e3
+        i = 1
+        while i < n:
+            t0 = time.perf_counter()
+            chunk = []
+            for j in range(i, min(n, i + self.batch_size)):
+                cur = prepare_frame(sequence[j], self.size)
+                chunk.append((prev, cur))  # (frame j-1, frame j)
+                prev = cur
+            # forward: target j-1, reference j -> T_j_{j-1}; backward: target j, reference j-1
+            T, fit = self.predict([(a, b) for a, b in chunk] + [(b, a) for a, b in chunk])
+            m = len(chunk)
+            per_frame = (time.perf_counter() - t0) * 1e3 / m
+            for k in range(m):
+                j = i + k
+                rel = self._relative(T[k], T[m + k], fit[k], fit[m + k])
+                poses[j] = poses[j - 1] @ se3_inv(rel.T_b_a)
+                valid[j] = rel.valid
+                reasons[j] = rel.reason
+                ms[j] = per_frame
+            if bar is not None:
+                bar.update(m)
+            i += m
+        if bar is not None:
+            bar.close()
+        n_bad = int((~valid).sum())
+        if n_bad:
+            log.info("sfm: %d of %d frames failed the forward-backward check", n_bad, n)
+        return Trajectory(T_world_cam=poses, timestamps=np.asarray(sequence.timestamps, dtype=np.float64),
+                          valid=valid, reasons=reasons, frame_names=list(sequence.frame_names), ms_per_frame=ms)

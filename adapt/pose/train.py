@@ -1,0 +1,168 @@
+"""Unsupervised training of PoseExpNet on RGB-D sequences (no pose labels: L_pose only).
+
+Deterministic for a seed: the network is initialised from `seed`, and the pair
+order of epoch e is a permutation drawn from numpy's generator seeded by
+(seed, e), so a run resumed from a checkpoint replays the same batches.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from mvss_geo.errors import ConfigError, DataError
+from mvss_geo.frame import RGBDSequence
+from adapt.pose.checkpoint import load_checkpoint, save_checkpoint
+from adapt.pose.data import DEFAULT_SIZE, FrameCache
+from adapt.pose.losses import PoseLossConfig, pose_loss
+from adapt.pose.network import PoseExpNet
+
+log = logging.getLogger(__name__)
+
+#: options that must match between a checkpoint and a resumed run
+_RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss")
+
+
+@dataclass
+class TrainConfig:
+    """Pose pretraining options.
+
+    Attributes:
+        size: (width, height) the network sees.
+        steps: total optimiser steps (a resumed run continues up to this number).
+        batch_size: (target, reference) pairs per step.
+        lr: Adam learning rate (SfMLearner: 2e-4; the paper's joint adaptation: 1e-5).
+        min_gap, max_gap: frame gaps of the pairs, both orders (target before and after the reference).
+        seed: initialisation and pair order.
+        rotation: "euler" (published code) or "axisangle".
+        output_exp: train the explainability decoder (needed for the paper's loss).
+        loss: PoseLossConfig.
+        checkpoint_every: steps between checkpoints (and one at the end).
+        max_frames: use only the first `max_frames` frames of each sequence (None: all).
+    """
+
+    size: tuple[int, int] = DEFAULT_SIZE
+    steps: int = 2000
+    batch_size: int = 4
+    lr: float = 2e-4
+    min_gap: int = 1
+    max_gap: int = 10
+    seed: int = 0
+    rotation: str = "euler"
+    output_exp: bool = True
+    loss: PoseLossConfig = field(default_factory=PoseLossConfig)
+    checkpoint_every: int = 250
+    max_frames: Optional[int] = None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["size"] = list(self.size)
+        return d
+
+
+@dataclass
+class TrainResult:
+    net: PoseExpNet
+    step: int
+    history: list[dict]
+    seconds: float
+    median_step_s: float
+
+
+def steps_per_epoch(n_pairs: int, batch_size: int) -> int:
+    return max(1, n_pairs // batch_size)
+
+
+def _batch_items(pairs: list, step: int, batch_size: int, seed: int) -> list:
+    """The pairs of optimiser step `step` (stateless in the step, so resume replays it)."""
+    per_epoch = steps_per_epoch(len(pairs), batch_size)
+    epoch, k = divmod(step, per_epoch)
+    order = np.random.default_rng([seed, epoch]).permutation(len(pairs))
+    idx = order[k * batch_size: (k + 1) * batch_size]
+    if len(idx) < batch_size:  # fewer pairs than a batch (one step per epoch): wrap around
+        idx = np.resize(order, batch_size)
+    return [pairs[i] for i in idx]
+
+
+def _compatible(saved: dict, cfg: TrainConfig, path) -> None:
+    now = cfg.to_dict()
+    bad = [k for k in _RESUME_KEYS if k in saved and saved[k] != now[k]]
+    if bad:
+        detail = ", ".join(f"{k}: checkpoint {saved[k]!r} vs now {now[k]!r}" for k in bad)
+        raise ConfigError(f"{path}: cannot resume with different options ({detail})")
+
+
+def train_pose(
+    sequences: Sequence[RGBDSequence],
+    cfg: TrainConfig,
+    out: Optional[str | Path] = None,
+    resume: bool = False,
+    progress: bool = False,
+    cache: Optional[FrameCache] = None,
+) -> TrainResult:
+    """Train PoseExpNet on `sequences` with L_pose; checkpoints to `out` (atomic) when given.
+
+    Args:
+        sequences: RGB-D sequences (depth and K used, poses never).
+        cfg: TrainConfig.
+        out: checkpoint path (written every `cfg.checkpoint_every` steps and at the end).
+        resume: continue from `out` if it exists (options must match, see _RESUME_KEYS).
+        progress: tqdm bar.
+        cache: prepared frames to reuse (must match sequences, cfg.size and cfg.max_frames).
+    """
+    t_start = time.perf_counter()
+    torch.manual_seed(cfg.seed)
+    net = PoseExpNet(n_refs=1, output_exp=cfg.output_exp, rotation=cfg.rotation)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+    step, history = 0, []
+    if resume and out is not None and Path(out).exists():
+        state = load_checkpoint(out)
+        _compatible(state.get("config", {}), cfg, out)
+        net.load_state_dict(state["model"])
+        if state.get("optimizer"):
+            opt.load_state_dict(state["optimizer"])
+        step, history = state["step"], list(state.get("history", []))
+        log.info("resumed %s at step %d", out, step)
+    if cache is None:
+        cache = FrameCache(sequences, cfg.size, cfg.max_frames)
+    pairs = cache.pairs(cfg.min_gap, cfg.max_gap)
+    if not pairs:
+        n = [len(f) for f in cache.frames]
+        raise DataError(f"no training pairs with gaps {cfg.min_gap}..{cfg.max_gap} in sequences of {n} frames")
+    log.info("training on %d pairs from %d sequences, %d steps/epoch", len(pairs), len(cache.frames),
+             steps_per_epoch(len(pairs), cfg.batch_size))
+    net.train()
+    times, window = [], []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
+    while step < cfg.steps:
+        t0 = time.perf_counter()
+        b = cache.batch(_batch_items(pairs, step, cfg.batch_size, cfg.seed))
+        outp = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg.loss)
+        opt.zero_grad(set_to_none=True)
+        outp.loss.backward()
+        opt.step()
+        step += 1
+        times.append(time.perf_counter() - t0)
+        window.append({"loss": float(outp.loss.detach()), **outp.stats})
+        if step % 50 == 0 or step == cfg.steps:
+            history.append({"step": step, **{k: float(np.mean([w[k] for w in window])) for k in window[0]}})
+            window = []
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{window[-1]['loss']:.4f}" if window else f"{history[-1]['loss']:.4f}")
+        if out is not None and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
+            save_checkpoint(out, net, opt, step, cfg.to_dict(), history)
+    if bar is not None:
+        bar.close()
+    net.eval()
+    return TrainResult(net=net, step=step, history=history, seconds=time.perf_counter() - t_start,
+                       median_step_s=float(np.median(times)) if times else float("nan"))

@@ -1,0 +1,85 @@
+"""`mvss adapt SEQUENCE... --pose NAME --weights CKPT --out DIR`: one online MVSS pass, no labels used."""
+from __future__ import annotations
+
+import argparse
+
+POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "sfm")
+
+
+def add_adapt_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by `adapt`, `compare` and `demo` (the AdaptConfig knobs)."""
+    g = p.add_argument_group("adaptation")
+    g.add_argument("--pose", default="posegraph", help=f"pose source: {' | '.join(POSES)} (or any odometry backend)")
+    g.add_argument("--pose-check", choices=("trajectory", "fb"), default="trajectory",
+                   help="pair validity: the trajectory's own flags, or the paper's forward-backward re-registration")
+    g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
+    g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
+    g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
+    g.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: AdaptConfig.lr)")
+    g.add_argument("--no-mvss", action="store_true", help="ablation: drop L_mvss")
+    g.add_argument("--no-dense", action="store_true", help="ablation: drop L_dense")
+    g.add_argument("--no-intra", action="store_true", help="ablation: drop L_intra")
+    g.add_argument("--iou-direction", choices=("both", "rt", "tr", "min"), default="both",
+                   help="IoU of the association: both directions (paper) or r->t only (published code)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+
+
+def config_from_args(args: argparse.Namespace, **extra):
+    from adapt.mvss.config import AdaptConfig
+
+    kw = dict(pose=args.pose, pose_check=args.pose_check, gap=args.gap, stride=args.stride,
+              max_pairs_per_sequence=args.max_pairs, iou_direction=args.iou_direction, seed=args.seed)
+    if args.lr is not None:
+        kw["lr"] = args.lr
+    if args.no_mvss:
+        kw["w_mvss"] = 0.0
+    if args.no_dense:
+        kw["w_dense"] = 0.0
+    if args.no_intra:
+        kw["w_intra"] = 0.0
+    kw.update(extra)
+    return AdaptConfig(**kw)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="RGB-D sequence folders (any layout open_sequence reads)")
+    p.add_argument("--weights", default=None, help="segmentation checkpoint to adapt (default: the shipped pretrained one)")
+    p.add_argument("--out", required=True, help="output folder: checkpoint.pt, log.jsonl, config.json, summary.json")
+    p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence (default: all)")
+    p.add_argument("--checkpoint-every", type=int, default=50, help="steps between checkpoints (0: only at the end)")
+    p.add_argument("--no-resume", action="store_true", help="start over even if OUT has a checkpoint")
+    p.add_argument("--no-progress", action="store_true")
+    add_adapt_options(p)
+
+
+def open_sequences(paths, frames: str | None):
+    from mvss_geo.datasets import SubsetSequence, open_sequence
+
+    seqs = [open_sequence(p) for p in paths]
+    if frames:
+        parts = [int(x) if x else None for x in frames.split(":")]
+        seqs = [SubsetSequence(s, range(len(s))[slice(*parts)]) for s in seqs]
+    return seqs
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from adapt.checkpoint import load_segmenter
+    from adapt.mvss.trainer import adapt
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    seqs = open_sequences(args.sequences, args.frames)
+    cfg = config_from_args(args, checkpoint_every=args.checkpoint_every)
+    seg = load_segmenter(args.weights)
+    res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume, progress=not args.no_progress,
+                meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs], "weights": args.weights})
+    d = res.as_dict()
+    print(f"pairs {d['steps']}: trained {d['trained']}, skipped (pose check) {d['skipped_pose']}, "
+          f"no match {d['skipped_no_match']}, mean matched objects {d['mean_matched']:.2f}")
+    print(f"{d['pairs_per_second']:.2f} pairs/s, peak memory {d['peak_rss_mb']:.0f} MB; seconds by stage: "
+          + ", ".join(f"{k} {v:.1f}" for k, v in d["seconds_by_stage"].items()))
+    print(f"adapted checkpoint: {args.out}/checkpoint.pt (use it as --weights of mvss segment / eval-seg)")
+    return 0

@@ -1,0 +1,78 @@
+"""`mvss compare`: the paper's Table I rows and Table II gap sweep on the synthetic target benchmark."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/)")
+    p.add_argument("--full", action="store_true",
+                   help="full form: 8+8 scenes of 256 frames at 640x480, all pose sources, all gaps (hours on 2 cores)")
+    p.add_argument("--adapt-scenes", type=int, default=None, help="target scenes adapted on (reduced: 2)")
+    p.add_argument("--heldout-scenes", type=int, default=None, help="held-out target scenes (reduced: 2)")
+    p.add_argument("--frames", type=int, default=None, help="frames per scene (reduced: 64)")
+    p.add_argument("--render-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                   help="render resolution (reduced: 320 240)")
+    p.add_argument("--poses", default=None, help="comma-separated pose sources of the MVSS rows (reduced: gt,posegraph)")
+    p.add_argument("--default-pose", default="posegraph", help="pose source of the ablation and gap rows")
+    p.add_argument("--gaps", default=None, help="comma-separated gaps of the Table II sweep (reduced: 1,10,16)")
+    p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
+    p.add_argument("--eval-every", type=int, default=None, help="evaluate every N-th frame (reduced: 4)")
+    p.add_argument("--eval-max-frames", type=int, default=None, help="at most this many evaluated frames per scene")
+    p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
+    p.add_argument("--lr", type=float, default=None, help="adaptation learning rate (default: AdaptConfig.lr)")
+    p.add_argument("--weights", default=None, help="pretrained checkpoint (default: the shipped one)")
+    p.add_argument("--supervised-weights", default=None, help="supervised checkpoint (default: the shipped one)")
+    p.add_argument("--seed", type=int, default=0, help="benchmark seed (scene layouts)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def build_config(args: argparse.Namespace):
+    from adapt.mvss.compare import CompareConfig
+
+    kw: dict = {"seed": args.seed, "default_pose": args.default_pose, "no_dense": not args.no_ablation,
+                "weights": args.weights, "supervised_weights": args.supervised_weights}
+    for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames"):
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
+    if args.render_size:
+        kw["render_size"] = tuple(args.render_size)
+    if args.poses:
+        kw["poses"] = tuple(x.strip() for x in args.poses.split(",") if x.strip())
+    if args.gaps:
+        kw["gaps"] = tuple(int(x) for x in args.gaps.split(","))
+    adapt_kw = {}
+    if args.lr is not None:
+        adapt_kw["lr"] = args.lr
+    if args.max_pairs is not None:
+        adapt_kw["max_pairs_per_sequence"] = args.max_pairs
+    kw["adapt"] = adapt_kw
+    return CompareConfig.full(**kw) if args.full else CompareConfig(**kw)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from adapt.mvss.compare import run_compare
+    from adapt.mvss.report import write_report
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = build_config(args)
+
+    def show(row: dict) -> None:
+        h = row["heldout_scenes"]
+        print(f"{row['name']:>28}: held-out Overlap F {h['overlap_f']:.1f}  Boundary F {h['boundary_f']:.1f}"
+              + (f"  ATE {100 * row['ate_m']:.2f} cm" if row.get("ate_m") is not None else ""), flush=True)
+
+    report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
+    paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[2:]))
+    t = report["targets"].get("heldout_scenes", {})
+    rec = t.get("overlap_f_gap_recovered")
+    print(f"held-out: gap recovered {'n/a' if rec is None else f'{100 * rec:.0f} %'}, "
+          f"Boundary F change {t.get('boundary_f_change', float('nan')):+.1f}")
+    print(f"report: {paths['md']}")
+    return 0

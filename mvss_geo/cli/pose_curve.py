@@ -1,0 +1,59 @@
+"""`mvss pose-curve`: ATE of the learned pose against the number of training frames (paper Fig. 4)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sequence", metavar="SEQUENCE", help="RGB-D sequence with ground truth (folder or synth:SEED[:FRAMES])")
+    p.add_argument("--prefixes", default="25,50,100,200", help="comma-separated numbers of training frames")
+    p.add_argument("--out", required=True, help="PNG to write; the numbers go to the same name with .json")
+    p.add_argument("--steps", type=int, default=500, help="optimiser steps per prefix (the same for all)")
+    p.add_argument("--eval", default=None, metavar="START:END", help="frames to score (default: all)")
+    p.add_argument("--size", default="320x240", help="network input WIDTHxHEIGHT")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--max-gap", type=int, default=10)
+    p.add_argument("--photometric", choices=("l1", "ssim"), default="l1")
+    p.add_argument("--auto-mask", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from adapt.pose.curve import plot_curve, pose_curve
+    from adapt.pose.losses import PoseLossConfig
+    from adapt.pose.sequences import open_pose_sequence
+    from adapt.pose.train import TrainConfig
+    from mvss_geo.cli.train_pose import parse_size
+    from mvss_geo.errors import ConfigError
+    from mvss_geo.io_utils import atomic_write_json
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        prefixes = [int(x) for x in args.prefixes.split(",") if x.strip()]
+        ev = None
+        if args.eval:
+            a, b = args.eval.split(":")
+            ev = range(int(a), int(b))
+    except ValueError as exc:
+        raise ConfigError(f"--prefixes must be integers and --eval START:END, got {args.prefixes!r} / {args.eval!r}") from exc
+    seq = open_pose_sequence(args.sequence)
+    cfg = TrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                      max_gap=args.max_gap, seed=args.seed,
+                      loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask))
+    result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress)
+    result["sequence"] = args.sequence
+    out = Path(args.out)
+    atomic_write_json(out.with_suffix(".json"), result)
+    plot_curve(result, out, title=f"{Path(args.sequence).name}: {result['eval_frames']} frames scored")
+    print(f"pose-curve: identity {result['identity_ate_m'] * 100:.1f} cm, constvel {result['constvel_ate_m'] * 100:.1f} cm")
+    for p in result["points"]:
+        print(f"  {p['frames']:5d} frames: ATE {p['ate_m'] * 100:.1f} cm ({p['invalid_frames']} flagged, {p['train_s']:.0f} s)")
+    print(f"pose-curve: wrote {out} and {out.with_suffix('.json')}")
+    return 0

@@ -1,0 +1,113 @@
+"""`mvss pretrain`: train the segmentation embedding network with ground-truth labels (UCN losses).
+
+--domain pretrain: the TOD-like pretraining (the shipped checkpoint);
+--domain target --data ROOT --split adapt: the fully supervised upper bound.
+Frames come from a GraspNet-layout root (--data) or are rendered on the fly
+(--scenes x --views); --cache keeps the resized samples for the next run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WxH, e.g. 160x120, got {text!r}") from None
+    return w, h
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--domain", choices=("pretrain", "target"), default="pretrain")
+    p.add_argument("--data", help="GraspNet-layout root to read labelled frames from (default: render on the fly)")
+    p.add_argument("--split", help="split of --data (default: train for pretrain, adapt for target)")
+    p.add_argument("--every", type=int, default=1, help="use every N-th frame of each --data scene")
+    p.add_argument("--scenes", type=int, default=600, help="scenes to render on the fly")
+    p.add_argument("--views", type=int, default=4, help="views per rendered scene")
+    p.add_argument("--data-seed", type=int, default=0, help="seed of the rendered scenes (as mvss synth --seed)")
+    p.add_argument("--render-size", type=_size, default=(320, 240), help="ray-casting size of on-the-fly renders")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                   help="SynthConfig option of the on-the-fly renders, e.g. --set textures=true")
+    p.add_argument("--cache", help=".npz of the resized samples: loaded if present (same settings), else written")
+    p.add_argument("--network", default="small", help="network configuration (small, ucn)")
+    p.add_argument("--size", type=_size, default=(160, 120), help="network input size WxH")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--no-augment", action="store_true", help="no depth noise / dropout / colour jitter / flips")
+    p.add_argument("--checkpoint-every", type=int, default=250)
+    p.add_argument("--out", required=True, help="checkpoint (with training state, for --resume)")
+    p.add_argument("--resume", action="store_true", help="continue from --out")
+    p.add_argument("--export", help="also write the weights alone (small, shippable) here at the end")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+
+
+def _samples(args: argparse.Namespace):
+    from adapt.train_seg import SegSamples, dataset_samples, render_samples
+    from mvss_geo.errors import ConfigError
+
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected KEY=JSON")
+        try:
+            overrides[key] = json.loads(value)
+        except ValueError:
+            overrides[key] = value
+    if args.data:
+        split = args.split or ("train" if args.domain == "pretrain" else "adapt")
+        key = {"data": str(Path(args.data).resolve()), "split": split, "every": args.every, "size": list(args.size)}
+    else:
+        key = {"domain": args.domain, "scenes": args.scenes, "views": args.views, "seed": args.data_seed,
+               "render_size": list(args.render_size), "size": list(args.size), "overrides": overrides}
+    if args.cache and Path(args.cache).is_file():
+        meta_path = Path(args.cache + ".json")
+        stored = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+        if stored != key:
+            raise ConfigError(f"{args.cache}: cache made with other settings {stored}, asked {key}; "
+                              f"remove it or use another --cache")
+        return SegSamples.load(args.cache), key
+    if args.data:
+        samples = dataset_samples(args.data, key["split"], args.size, args.every)
+    else:
+        samples = render_samples(args.domain, args.scenes, args.views, args.data_seed, args.size,
+                                 args.render_size, overrides)
+    if args.cache:
+        from mvss_geo.io_utils import atomic_write_json
+
+        samples.save(args.cache)
+        atomic_write_json(args.cache + ".json", key)
+    return samples, key
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from adapt.networks import build_network
+    from adapt.train_seg import TrainConfig, export_weights, train_segmentation
+
+    torch.set_num_threads(max(1, args.threads))
+    t0 = time.time()
+    samples, key = _samples(args)
+    t_data = time.time() - t0
+    print(f"{len(samples)} training images at {samples.size[0]}x{samples.size[1]} ({t_data:.0f} s to prepare)")
+    torch.manual_seed(args.seed)
+    net = build_network(args.network)
+    cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                      augment=not args.no_augment, checkpoint_every=args.checkpoint_every)
+    meta = {"command": "mvss pretrain", "domain": args.domain, "data": key,
+            "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta)
+    print(f"{res.steps_done} steps in {res.seconds:.0f} s ({res.skipped_steps} skipped), "
+          f"final loss {res.last_loss:.4f}; checkpoint {args.out}")
+    if args.export:
+        export_weights(args.out, args.export, meta={"train_seconds": round(res.seconds),
+                                                    "data_seconds": round(t_data)})
+        print(f"weights: {args.export}")
+    return 0

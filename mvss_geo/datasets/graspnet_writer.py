@@ -1,0 +1,177 @@
+"""Write synthetic scenes in the GraspNet-1Billion layout (REFERENCE.md section 4), resumably.
+
+    ROOT/splits.json                      split name -> scene ids, seed, config digest, size
+    ROOT/synth_config.json                the effective SynthConfig
+    ROOT/scenes/scene_%04d/kinect/
+        rgb/%04d.png  depth/%04d.png (uint16 mm)  label/%04d.png (0 background, 1..N objects)
+        camK.npy  camera_poses.npy (N x 4 x 4: inv(T_world_cam0) @ T_world_camt)
+        cam0_wrt_table.npy (T_world_cam0, world = table frame)  synth.json  COMPLETE (written last)
+
+A scene with COMPLETE is skipped; one without is removed and rendered again. Every file
+is written atomically (mvss_geo.io_utils). Scene ids: split "adapt" (target) and "train"
+(pretrain) use 0, 1, ...; "heldout" (target) uses 100, 101, ... (as GraspNet's test
+scenes follow its 100 training scenes), so the splits are disjoint by construction.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Callable, Optional, Union
+
+import cv2
+import numpy as np
+
+from mvss_geo.errors import ConfigError, DataError
+from mvss_geo.geometry import se3_inv
+from mvss_geo.io_utils import atomic_save_npy, atomic_write_bytes, atomic_write_json
+from mvss_geo.synth.config import SynthConfig
+from mvss_geo.synth.renderer import Render, render_scene_iter
+
+log = logging.getLogger(__name__)
+
+#: split -> first scene id, per domain
+SPLITS = {"target": {"adapt": 0, "heldout": 100}, "pretrain": {"train": 0}}
+PNG_LEVEL = 1
+CAMERA = "kinect"
+
+
+def scene_seed(seed: int, domain: str, scene_id: int) -> int:
+    """Seed of scene `scene_id` of a dataset generated with `seed` (distinct per domain)."""
+    code = {"pretrain": 1, "target": 2}[domain]
+    return int(np.random.SeedSequence([int(seed), code, int(scene_id)]).generate_state(1)[0])
+
+
+def split_scene_ids(domain: str, split: str, n: int) -> list[int]:
+    """The first n scene ids of `split` ("all": every split of the domain, n each)."""
+    splits = SPLITS[domain]
+    names = list(splits) if split == "all" else [split]
+    ids: list[int] = []
+    for name in names:
+        if name not in splits:
+            raise ConfigError(f"split {name!r} does not exist for domain {domain!r}; splits: {list(splits)} or 'all'")
+        if name == "adapt" and n > 100:
+            raise ConfigError(f"split 'adapt' holds at most 100 scenes (ids 0-99), asked for {n}")
+        ids += [splits[name] + i for i in range(n)]
+    return ids
+
+
+def split_of(domain: str, scene_id: int) -> str:
+    return "heldout" if domain == "target" and scene_id >= 100 else ("adapt" if domain == "target" else "train")
+
+
+def _png(path: Path, image: np.ndarray) -> None:
+    ok, enc = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    if not ok:
+        raise DataError(f"{path}: cannot encode {image.dtype} image of shape {image.shape}")
+    atomic_write_bytes(path, enc.tobytes())
+
+
+def write_frame(folder: Path, index: int, render: Render) -> None:
+    """rgb/, depth/ (uint16 mm, 0 = missing) and label/ (uint8, or uint16 above 255 objects) PNGs of one frame."""
+    name = f"{index:04d}.png"
+    _png(folder / "rgb" / name, np.ascontiguousarray(render.rgb[..., ::-1]))
+    depth_mm = np.clip(np.rint(render.depth_m * 1000.0), 0, 65535).astype(np.uint16)
+    _png(folder / "depth" / name, depth_mm)
+    labels = render.labels
+    _png(folder / "label" / name, labels.astype(np.uint8 if labels.max() < 256 else np.uint16))
+
+
+def scene_folder(root: Union[str, Path], scene_id: int) -> Path:
+    return Path(root) / "scenes" / f"scene_{int(scene_id):04d}" / CAMERA
+
+
+def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed: int, frames: int = 256,
+                size: tuple[int, int] = (640, 480), progress: Optional[Callable[[int], None]] = None) -> bool:
+    """Render scene `scene_id` of the dataset `seed` into ROOT and mark it COMPLETE.
+
+    Returns False when the scene was already complete (with the same config, seed, frames
+    and size; different ones raise ConfigError), True when it was (re)rendered.
+    `progress(n)` is called after each written frame.
+    """
+    folder = scene_folder(root, scene_id)
+    s_seed = scene_seed(seed, config.domain, scene_id)
+    meta = {"scene_id": int(scene_id), "scene_seed": s_seed, "seed": int(seed), "domain": config.domain,
+            "split": split_of(config.domain, scene_id), "frames": int(frames), "width": int(size[0]),
+            "height": int(size[1]), "config_digest": config.digest()}
+    complete = folder / "COMPLETE"
+    if complete.is_file():
+        try:
+            done = json.loads(complete.read_text())
+        except ValueError:
+            done = None
+        if done == meta:
+            log.debug("%s: complete, skipped", folder)
+            return False
+        if done is not None:
+            diff = {k: (done.get(k), v) for k, v in meta.items() if done.get(k) != v}
+            raise ConfigError(f"{folder}: already complete with other settings {diff} (stored, asked); "
+                              f"use another --out or remove the scene")
+    if folder.exists():
+        log.info("%s: incomplete scene, rendering it again", folder)
+        shutil.rmtree(folder)
+    poses = []
+    K = None
+    for i, r in enumerate(render_scene_iter(config, s_seed, frames, size)):
+        write_frame(folder, i, r)
+        poses.append(r.T_world_cam)
+        K = r.K
+        if progress is not None:
+            progress(1)
+    poses_w = np.stack(poses)
+    atomic_save_npy(folder / "camK.npy", K)
+    atomic_save_npy(folder / "camera_poses.npy", se3_inv(poses_w[0]) @ poses_w)
+    atomic_save_npy(folder / "cam0_wrt_table.npy", poses_w[0])
+    atomic_write_json(folder / "synth.json", {**meta, "config": config.to_dict()})
+    atomic_write_json(complete, meta)
+    return True
+
+
+def read_splits(root: Union[str, Path]) -> dict:
+    """Contents of ROOT/splits.json ({} when absent)."""
+    path = Path(root) / "splits.json"
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise DataError(f"{path}: unreadable splits file: {exc}") from None
+
+
+def _record_splits(root: Path, config: SynthConfig, seed: int, frames: int, size: tuple[int, int],
+                   scene_ids: list[int]) -> dict:
+    """Merge scene_ids into ROOT/splits.json; a root holds one domain, seed, config and size only."""
+    head = {"domain": config.domain, "seed": int(seed), "config_digest": config.digest(), "frames": int(frames),
+            "width": int(size[0]), "height": int(size[1])}
+    old = read_splits(root)
+    if old:
+        diff = {k: (old.get(k), v) for k, v in head.items() if old.get(k) != v}
+        if diff:
+            raise ConfigError(f"{root / 'splits.json'}: this root was generated with other settings {diff} "
+                              f"(stored, asked); use another --out")
+    splits: dict[str, list[int]] = {k: list(v) for k, v in old.get("splits", {}).items()}
+    for sid in scene_ids:
+        ids = splits.setdefault(split_of(config.domain, sid), [])
+        if sid not in ids:
+            ids.append(sid)
+    out = {**head, "splits": {k: sorted(v) for k, v in splits.items()}}
+    atomic_write_json(root / "splits.json", out)
+    atomic_write_json(root / "synth_config.json", config.to_dict())
+    return out
+
+
+def write_dataset(root: Union[str, Path], config: SynthConfig, scenes: int, frames: int = 256, seed: int = 0,
+                  split: str = "all", size: tuple[int, int] = (640, 480),
+                  progress: Optional[Callable[[int], None]] = None) -> list[int]:
+    """Write `scenes` scenes of `split` (each split with "all") into ROOT; returns the scene ids.
+
+    Resumable and idempotent: complete scenes are skipped, half-written ones redone.
+    """
+    root = Path(root)
+    ids = split_scene_ids(config.domain, split, scenes)
+    _record_splits(root, config, seed, frames, size, ids)
+    for sid in ids:
+        if not write_scene(root, sid, config, seed, frames, size, progress) and progress is not None:
+            progress(frames)
+    return ids

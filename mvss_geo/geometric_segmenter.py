@@ -1,0 +1,126 @@
+"""Purely geometric tabletop segmentation (no learning, no torch): the reference a robotics user would pick.
+
+1. Back-project the depth (every `stride`-th pixel) and fit the dominant plane by
+   RANSAC (Open3D `segment_plane`), oriented towards the camera: the table.
+2. Keep points between `plane_dist_m` and `max_height_m` above it (the table and
+   whatever lies below it, e.g. the floor, are background).
+3. Euclidean clustering of the kept points: connected components of the pixel
+   grid where 4-neighbours closer than `link_dist_m` (plus `link_rel` * depth)
+   in 3D are linked (the image-grid equivalent of DBSCAN, linear time), or
+   Open3D DBSCAN with `method="dbscan"`.
+4. Drop clusters with fewer than `min_points` points, number the rest 1..N by
+   decreasing size and upsample (nearest) to the frame's resolution.
+
+Touching objects merge and a flat object (a book) is lost in the plane: the
+known failure modes of this reference.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from mvss_geo.frame import RGBDFrame
+from mvss_geo.geometry import backproject
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class GeometricSegmenter:
+    """Table-plane removal + Euclidean clustering. `segment(frame) -> HxW int32` (0 background, 1..N)."""
+
+    stride: int = 2
+    plane_dist_m: float = 0.012
+    ransac_iterations: int = 300
+    max_height_m: float = 0.4
+    link_dist_m: float = 0.01
+    link_rel: float = 0.01
+    min_points: int = 40
+    method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
+    dbscan_eps_m: float = 0.015
+    seed: int = 0
+
+    def fit_plane(self, points: np.ndarray) -> Optional[np.ndarray]:
+        """RANSAC plane (a, b, c, d) with unit normal pointing towards the camera, or None (< 3 points)."""
+        import open3d as o3d
+
+        if len(points) < 3:
+            return None
+        o3d.utility.random.seed(int(self.seed))
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+        plane, _ = pcd.segment_plane(self.plane_dist_m, 3, self.ransac_iterations)
+        plane = np.asarray(plane, dtype=np.float64)
+        plane /= np.linalg.norm(plane[:3]) + 1e-12
+        if plane[3] < 0:  # the camera centre (origin) must lie on the positive side
+            plane = -plane
+        return plane
+
+    def segment_small(self, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """Labels at the depth image's own size (depth already subsampled to the working resolution)."""
+        h, w = depth_m.shape
+        xyz = backproject(depth_m, K)
+        valid = depth_m > 0
+        labels = np.zeros((h, w), dtype=np.int32)
+        plane = self.fit_plane(xyz[valid])
+        if plane is None:
+            return labels
+        height = xyz @ plane[:3] + plane[3]
+        fg = valid & (height > self.plane_dist_m) & (height < self.max_height_m)
+        if fg.sum() < self.min_points:
+            return labels
+        comp = self._cluster_grid(xyz, fg) if self.method == "grid" else self._cluster_dbscan(xyz, fg)
+        ids, counts = np.unique(comp[comp >= 0], return_counts=True)
+        order = [i for i in np.argsort(-counts, kind="stable") if counts[i] >= self.min_points]
+        remap = np.zeros(int(ids.max()) + 2 if len(ids) else 1, dtype=np.int32)
+        for rank, i in enumerate(order, start=1):
+            remap[ids[i]] = rank
+        labels[comp >= 0] = remap[comp[comp >= 0]]
+        return labels
+
+    def _cluster_grid(self, xyz: np.ndarray, fg: np.ndarray) -> np.ndarray:
+        h, w = fg.shape
+        index = np.full((h, w), -1, dtype=np.int64)
+        index[fg] = np.arange(int(fg.sum()))
+        rows, cols = [], []
+        z = xyz[..., 2]
+        for dy, dx in ((0, 1), (1, 0)):
+            a = fg[: h - dy, : w - dx] & fg[dy:, dx:]
+            d = np.linalg.norm(xyz[: h - dy, : w - dx] - xyz[dy:, dx:], axis=-1)
+            tol = self.link_dist_m + self.link_rel * z[: h - dy, : w - dx]
+            a &= d < tol
+            rows.append(index[: h - dy, : w - dx][a])
+            cols.append(index[dy:, dx:][a])
+        n = int(fg.sum())
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n, n))
+        _, comp = connected_components(graph, directed=False)
+        out = np.full((h, w), -1, dtype=np.int64)
+        out[fg] = comp
+        return out
+
+    def _cluster_dbscan(self, xyz: np.ndarray, fg: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[fg].astype(np.float64)))
+        comp = np.asarray(pcd.cluster_dbscan(self.dbscan_eps_m, 8))
+        out = np.full(fg.shape, -1, dtype=np.int64)
+        out[fg] = comp  # DBSCAN noise stays -1
+        return out
+
+    def segment(self, frame: RGBDFrame) -> np.ndarray:
+        """HxW int32 labels at the frame's resolution: 0 background (table, floor, no depth), 1..N objects."""
+        s = max(1, int(self.stride))
+        depth = frame.depth_m[::s, ::s]
+        K = np.array(frame.K, dtype=np.float64)
+        K[:2] /= s  # pixel (i*s, j*s) -> (i, j): x' = x / s (the same as geometry._scale_K)
+        small = self.segment_small(np.where(np.isfinite(depth), depth, 0).astype(np.float32), K)
+        if s == 1:
+            return small
+        rows = np.minimum(np.arange(frame.height) // s, small.shape[0] - 1)
+        cols = np.minimum(np.arange(frame.width) // s, small.shape[1] - 1)
+        return small[rows[:, None], cols[None, :]].astype(np.int32)

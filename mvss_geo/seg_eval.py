@@ -1,0 +1,101 @@
+"""Evaluate any segmenter (an object with `segment(frame) -> HxW labels`) on labelled frames. No torch.
+
+    from mvss_geo.seg_eval import split_sequences, evaluate_segmenter
+    result = evaluate_segmenter(segmenter, split_sequences("runs/synth", "heldout"), every=4)
+    print(result.scores.overlap_f)
+
+Frames come from the GraspNet-layout datasets written by `mvss synth`
+(ROOT/splits.json names the scene ids of each split) or from any sequence readable
+by `mvss_geo.datasets.open_sequence` that carries labels.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Optional, Protocol, Union
+
+import numpy as np
+
+from mvss_geo.errors import DataError
+from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.metrics import SegmentationScores, mean_scores, segmentation_prf
+
+log = logging.getLogger(__name__)
+
+
+class FrameSegmenter(Protocol):
+    def segment(self, frame: RGBDFrame) -> np.ndarray: ...
+
+
+def split_scene_ids(root: Union[str, Path], split: str) -> list[int]:
+    """Scene ids of `split` ("adapt", "heldout", "train" or "all") of a synthetic GraspNet-layout root."""
+    from mvss_geo.datasets.graspnet_writer import read_splits
+
+    info = read_splits(root)
+    splits = info.get("splits", {})
+    if not splits:
+        scenes = sorted(int(p.name.split("_")[1]) for p in (Path(root) / "scenes").glob("scene_*"))
+        if not scenes:
+            raise DataError(f"{root}: no splits.json and no scenes/scene_XXXX folders")
+        if split != "all":
+            raise DataError(f"{root}: no splits.json to look split {split!r} up in; use --split all")
+        return scenes
+    if split == "all":
+        return sorted(i for ids in splits.values() for i in ids)
+    if split not in splits:
+        raise DataError(f"{root}/splits.json: no split {split!r}; it has {sorted(splits)}")
+    return list(splits[split])
+
+
+def split_sequences(root: Union[str, Path], split: str, **reader_options) -> list[RGBDSequence]:
+    """The GraspNet sequences (with labels) of the scenes of `split` under `root`."""
+    from mvss_geo.datasets import GraspNetSequence
+
+    return [GraspNetSequence(root, scene=i, **reader_options) for i in split_scene_ids(root, split)]
+
+
+def iter_frames(sequences: Iterable[RGBDSequence], every: int = 1, max_frames: Optional[int] = None):
+    """Every `every`-th frame of each sequence (at most `max_frames` per sequence), in order."""
+    for seq in sequences:
+        idx = list(range(0, len(seq), max(1, int(every))))
+        if max_frames is not None:
+            idx = idx[: int(max_frames)]
+        for i in idx:
+            yield seq[i]
+
+
+@dataclass
+class EvalResult:
+    scores: SegmentationScores
+    per_image: list[SegmentationScores] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    seconds_per_frame: float = 0.0
+
+    def table_row(self, name: str) -> str:
+        """Markdown row: name | Overlap P R F | Boundary P R F (percent)."""
+        s = self.scores
+        vals = [s.overlap_p, s.overlap_r, s.overlap_f, s.boundary_p, s.boundary_r, s.boundary_f]
+        return f"| {name} | " + " | ".join(f"{100 * v:.1f}" for v in vals) + f" | {s.n_images} |"
+
+
+def evaluate_segmenter(segmenter: FrameSegmenter, sequences: Iterable[RGBDSequence], every: int = 1,
+                       max_frames: Optional[int] = None) -> EvalResult:
+    """Overlap/Boundary P/R/F (REFERENCE.md section 2, mean over images) of `segmenter` on labelled frames."""
+    per, names, t_seg = [], [], 0.0
+    for frame in iter_frames(sequences, every, max_frames):
+        if frame.labels is None:
+            raise DataError(f"{frame.name}: no ground-truth labels to evaluate against")
+        t0 = time.perf_counter()
+        pred = segmenter.segment(frame)
+        t_seg += time.perf_counter() - t0
+        per.append(segmentation_prf(frame.labels, pred))
+        names.append(frame.name)
+    if not per:
+        raise DataError("evaluate_segmenter: no frames")
+    return EvalResult(mean_scores(per), per, names, t_seg / len(per))
+
+
+TABLE_HEADER = ("| method | Overlap P | Overlap R | Overlap F | Boundary P | Boundary R | Boundary F | images |\n"
+                "|---|---|---|---|---|---|---|---|")

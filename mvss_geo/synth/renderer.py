@@ -1,0 +1,164 @@
+"""CPU ray-cast renderer (Open3D RaycastingScene) and the in-memory API for trainers.
+
+One SceneRenderer per scene: the ray-casting scene, the per-geometry lookup tables and
+the camera ray grid are built once and reused for every frame. Per frame, one
+`cast_rays` gives t_hit (= depth, since the ray directions have unit z in the camera
+frame), geometry ids (-> instance labels and materials) and triangle normals (-> shading).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import open3d as o3d
+
+from mvss_geo.frame import InMemorySequence, RGBDFrame
+from mvss_geo.synth.camera import camera_path, intrinsics, random_views
+from mvss_geo.synth.config import SynthConfig
+from mvss_geo.synth.scene import Scene, sample_scene
+from mvss_geo.synth.sensor import sensor_colour, sensor_depth
+from mvss_geo.synth.textures import Material, MaterialTable, shade
+
+log = logging.getLogger(__name__)
+
+INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
+
+
+@dataclass
+class Render:
+    """One rendered view. depth_m is the sensor depth (= depth_clean_m when the sensor is off)."""
+
+    rgb: np.ndarray            # H x W x 3 uint8
+    depth_m: np.ndarray        # H x W float32, 0 = missing
+    depth_clean_m: np.ndarray  # H x W float32, 0 = no surface
+    labels: np.ndarray         # H x W int32, 0 background (table, floor), 1..N objects
+    T_world_cam: np.ndarray    # 4 x 4
+    K: np.ndarray              # 3 x 3
+
+    def to_frame(self, index: int = 0, clean_depth: bool = False) -> RGBDFrame:
+        return RGBDFrame(rgb=self.rgb, depth_m=self.depth_clean_m if clean_depth else self.depth_m, K=self.K,
+                         timestamp=float(index), T_world_cam=self.T_world_cam, labels=self.labels,
+                         name=f"{index:04d}")
+
+
+class SceneRenderer:
+    """Renders one Scene from any camera pose at width x height.
+
+    Args:
+        threads: ray-casting threads (1 by default: the generator is meant to run one per core).
+    """
+
+    def __init__(self, scene: Scene, config: SynthConfig, width: int = 640, height: int = 480, threads: int = 1):
+        self.scene, self.config, self.width, self.height, self.threads = scene, config, width, height, threads
+        self.K = intrinsics(config, width, height)
+        self._rc = o3d.t.geometry.RaycastingScene(nthreads=threads)
+        materials: list[Material] = []
+        frames: list[tuple[np.ndarray, float]] = []
+        instances: list[int] = []
+
+        def add(mesh: o3d.geometry.TriangleMesh, material: Material, origin: np.ndarray, yaw: float, inst: int):
+            gid = self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            assert gid == len(materials), "RaycastingScene geometry ids are expected to be consecutive"
+            materials.append(material)
+            frames.append((origin, yaw))
+            instances.append(inst)
+
+        zero = np.zeros(3)
+        add(scene.table.mesh, scene.table.material, zero, 0.0, 0)
+        add(scene.floor.mesh, scene.floor.material, zero, 0.0, 0)
+        for obj in scene.objects:
+            T = obj.T_world_obj
+            for part in obj.parts:
+                add(o3d.geometry.TriangleMesh(part.mesh).transform(T), part.material, obj.position, obj.yaw,
+                    obj.instance)
+        materials.append(Material(c1=scene.background_rgb))  # last row: the ray hit nothing
+        frames.append((zero, 0.0))
+        instances.append(0)
+        #: geometry id -> instance label (last entry: no hit)
+        self.instance_of_geometry = np.array(instances, dtype=np.int32)
+        self.materials = MaterialTable(materials, frames)
+        u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+        self._dirs_cam = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
+                                   np.ones_like(u)], axis=-1).reshape(-1, 3).astype(np.float32)
+        self._rays = np.empty((width * height, 6), dtype=np.float32)
+
+    def render(self, T_world_cam: np.ndarray, rng: Optional[np.random.Generator] = None,
+               sensor: Optional[bool] = None) -> Render:
+        """Render the view from camera-to-world pose T_world_cam (4x4).
+
+        rng draws the sensor noise (required when the sensor model is on); sensor=None follows the config.
+        """
+        h, w = self.height, self.width
+        R = np.asarray(T_world_cam[:3, :3], dtype=np.float32)
+        origin = np.asarray(T_world_cam[:3, 3], dtype=np.float32)
+        dirs = self._dirs_cam @ R.T
+        self._rays[:, :3] = origin
+        self._rays[:, 3:] = dirs
+        hit = self._rc.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=self.threads)
+        t = hit["t_hit"].numpy()
+        gid = hit["geometry_ids"].numpy()
+        normals = hit["primitive_normals"].numpy()
+        g = np.minimum(gid, len(self.instance_of_geometry) - 1).astype(np.int32)
+        missed = gid == INVALID_ID
+        depth = np.where(missed, 0.0, t).astype(np.float32)
+        labels = self.instance_of_geometry[g]
+        albedo = self.materials.albedo(g, origin, dirs, depth)
+        light = self.scene.lighting
+        colour, cos_inc = shade(albedo, normals, dirs, light.direction, light.ambient, light.rgb)
+        colour[missed] = self.scene.background_rgb
+        colour = np.clip(colour, 0.0, 1.0).reshape(h, w, 3)
+        depth = depth.reshape(h, w)
+        use_sensor = self.config.sensor if sensor is None else sensor
+        if use_sensor:
+            if rng is None:
+                raise ValueError("SceneRenderer.render: the sensor model needs an rng")
+            lum = colour.mean(axis=2)
+            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), lum, self.config, rng)
+            rgb = sensor_colour(colour, self.config, rng)
+        else:
+            depth_s = depth
+            rgb = (colour * 255.0 + 0.5).astype(np.uint8)
+        return Render(rgb, depth_s, depth, labels.reshape(h, w), np.array(T_world_cam, dtype=np.float64), self.K)
+
+
+def frame_rng(scene_seed: int, index: int) -> np.random.Generator:
+    """The sensor-noise generator of frame `index` of a scene (independent of the layout and path)."""
+    return np.random.default_rng([int(scene_seed), 1, int(index)])
+
+
+def render_scene_iter(config: SynthConfig, seed: int, frames: int = 256, size: tuple[int, int] = (640, 480),
+                      threads: int = 1):
+    """Yield Render objects of scene `seed` along its camera path (see render_scene)."""
+    scene = sample_scene(config, seed)
+    renderer = SceneRenderer(scene, config, size[0], size[1], threads=threads)
+    for i, T in enumerate(camera_path(config, seed, frames)):
+        yield renderer.render(T, frame_rng(seed, i))
+
+
+def render_scene(config: SynthConfig, seed: int, frames: int = 256, size: tuple[int, int] = (640, 480),
+                 clean_depth: bool = False, threads: int = 1) -> list[RGBDFrame]:
+    """Render `frames` views of scene `seed`: RGBDFrames with labels and T_world_cam (world = table frame).
+
+    size is (width, height). The camera follows the config's trajectory (arc for target,
+    independent random views for pretrain). clean_depth=True returns the depth before the sensor model.
+    """
+    return [r.to_frame(i, clean_depth) for i, r in
+            enumerate(render_scene_iter(config, seed, frames, size, threads))]
+
+
+def render_sequence(config: SynthConfig, seed: int, frames: int = 256, size: tuple[int, int] = (640, 480),
+                    clean_depth: bool = False, threads: int = 1) -> InMemorySequence:
+    """render_scene as an InMemorySequence (gt_poses = camera-to-world)."""
+    return InMemorySequence(frames=render_scene(config, seed, frames, size, clean_depth, threads),
+                            name=f"synth-{config.domain}-{seed}")
+
+
+def render_pretrain_view(config: SynthConfig, seed: int, size: tuple[int, int] = (640, 480),
+                         threads: int = 1) -> RGBDFrame:
+    """One independent random view of a fresh scene drawn from `seed` (TOD-like training sample)."""
+    scene = sample_scene(config, seed)
+    T = random_views(config, np.random.default_rng([int(seed), 3]), 1)[0]
+    r = SceneRenderer(scene, config, size[0], size[1], threads=threads).render(T, frame_rng(seed, 0))
+    return r.to_frame(0)

@@ -1,0 +1,77 @@
+"""Kinect-like sensor model applied to clean renders.
+
+Depth: disparity quantisation, Gaussian noise with sigma = base + k z^2, missing depth at
+silhouette edges, at grazing incidence, on very dark surfaces and on random elliptic
+patches. Colour: slight Gaussian blur and per-pixel noise. Sizes given at 640x480 are
+scaled with the render width.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from mvss_geo.synth.config import SynthConfig
+
+
+def depth_edges(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
+    """H x W bool: pixels next to a depth discontinuity (either side) or next to a missing value."""
+    d = depth_m
+    tol = threshold_m + 0.03 * d
+    edge = np.zeros(d.shape, dtype=bool)
+    jx = np.abs(d[:, 1:] - d[:, :-1]) > np.minimum(tol[:, 1:], tol[:, :-1])
+    jy = np.abs(d[1:, :] - d[:-1, :]) > np.minimum(tol[1:, :], tol[:-1, :])
+    edge[:, 1:] |= jx
+    edge[:, :-1] |= jx
+    edge[1:, :] |= jy
+    edge[:-1, :] |= jy
+    return edge
+
+
+def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.ndarray,
+                 config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """Noisy H x W float32 depth (0 = missing) from clean depth (0 = no hit)."""
+    h, w = depth_m.shape
+    scale = w / 640.0
+    valid = depth_m > 0
+    z = depth_m.copy()
+    if config.disparity_step_px > 0:
+        fb = config.fx * config.baseline_m  # disparity of the 640-wide sensor, whatever the render size
+        zs = np.where(valid, z, 1.0)
+        disp = np.round(fb / zs / config.disparity_step_px) * config.disparity_step_px
+        z = np.where(valid, fb / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
+    sigma = config.depth_noise_base_m + config.depth_noise_z2 * z * z
+    z = z + sigma * rng.standard_normal((h, w), dtype=np.float32)
+    u = rng.random((h, w), dtype=np.float32)
+    drop = ~valid
+    if config.edge_dropout > 0:
+        edge = depth_edges(depth_m, config.edge_threshold_m)
+        if scale >= 0.5:
+            edge = cv2.dilate(edge.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        drop |= edge & (u < config.edge_dropout)
+    if config.grazing_deg < 90:
+        drop |= cos_incidence < np.cos(np.radians(config.grazing_deg))
+    if config.dark_dropout > 0:  # blobs, not salt and pepper: a smooth random field thresholded
+        coarse = rng.random((max(2, h // 12), max(2, w // 12)), dtype=np.float32)
+        blobs = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+        drop |= (luminance < config.dark_threshold) & (blobs > 1.0 - config.dark_dropout)
+    n_holes = int(rng.integers(int(config.holes[0]), int(config.holes[1]) + 1))
+    if n_holes:
+        mask = np.zeros((h, w), dtype=np.uint8)
+        for _ in range(n_holes):
+            c = (int(rng.integers(w)), int(rng.integers(h)))
+            ax = tuple(max(1, int(a * scale)) for a in rng.uniform(*config.hole_size_px, size=2))
+            cv2.ellipse(mask, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        drop |= mask.astype(bool)
+    z[drop] = 0.0
+    return np.maximum(z, 0.0).astype(np.float32)
+
+
+def sensor_colour(rgb_linear: np.ndarray, config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """H x W x 3 float colour (0..1) -> uint8 with blur and noise."""
+    img = rgb_linear.astype(np.float32) * 255.0
+    sigma = config.blur_sigma * img.shape[1] / 640.0
+    if sigma > 0.2:
+        img = cv2.GaussianBlur(img, (0, 0), sigma)
+    if config.color_noise > 0:
+        img += config.color_noise * rng.standard_normal(img.shape, dtype=np.float32)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)

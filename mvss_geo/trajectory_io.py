@@ -1,0 +1,72 @@
+"""TUM trajectory files: one pose a line, `timestamp tx ty tz qx qy qz qw` (quaternion qw last),
+`#` comments. The same format `evo` reads (`evo_ape tum GT EST`)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from mvss_geo.errors import TrajectoryError
+from mvss_geo.geometry import pose_to_tum, tum_to_pose
+from mvss_geo.io_utils import atomic_write_text
+
+PathLike = Union[str, Path]
+
+
+def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory.
+
+    Returns:
+        timestamps: (N,) float64 seconds, in file order.
+        T_world_cam: N x 4 x 4 float64 camera-to-world poses (quaternions normalised).
+    Raises:
+        TrajectoryError: the file is missing, a line has not 8 numbers (file and line named),
+            or a quaternion is zero.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TrajectoryError(f"{path}: trajectory file not found")
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        if len(parts) != 8:
+            raise TrajectoryError(f"{path}:{lineno}: expected 8 columns (timestamp tx ty tz qx qy qz qw), "
+                                  f"got {len(parts)}: {line[:80]!r}")
+        try:
+            rows.append([float(x) for x in parts])
+        except ValueError:
+            raise TrajectoryError(f"{path}:{lineno}: not a number in {line[:80]!r}") from None
+    data = np.array(rows, dtype=np.float64).reshape(-1, 8)
+    if not np.all(np.isfinite(data)):
+        bad = int(np.flatnonzero(~np.isfinite(data).all(axis=1))[0])
+        raise TrajectoryError(f"{path}: pose {bad} (data line {bad + 1}) contains NaN/inf")
+    norms = np.linalg.norm(data[:, 4:8], axis=1)
+    if np.any(norms < 1e-9):
+        bad = int(np.flatnonzero(norms < 1e-9)[0])
+        raise TrajectoryError(f"{path}: pose {bad} (data line {bad + 1}) has a zero quaternion")
+    return data[:, 0].copy(), tum_to_pose(data[:, 1:])
+
+
+def format_tum(timestamps: np.ndarray, T_world_cam: np.ndarray, header: str = "") -> str:
+    """TUM text for N timestamps and N x 4 x 4 poses (NaN poses are skipped)."""
+    timestamps = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+    T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
+    if len(timestamps) != len(T):
+        raise TrajectoryError(f"{len(timestamps)} timestamps for {len(T)} poses")
+    ok = np.isfinite(T).all(axis=(1, 2))
+    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    lines.append("# timestamp tx ty tz qx qy qz qw")
+    if ok.any():
+        rows = pose_to_tum(T[ok])
+        for t, r in zip(timestamps[ok], rows):
+            lines.append(f"{t:.6f} " + " ".join(f"{x:.9f}" for x in r))
+    return "\n".join(lines) + "\n"
+
+
+def write_tum(path: PathLike, timestamps: np.ndarray, T_world_cam: np.ndarray, header: str = "") -> Path:
+    """Write a TUM trajectory atomically (poses with NaNs are left out); returns the path."""
+    return atomic_write_text(path, format_tum(timestamps, T_world_cam, header))

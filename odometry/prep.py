@@ -1,0 +1,123 @@
+"""Frame preparation shared by the geometric backends: downsampling (K moves with
+the pixels), depth clipping and cached Open3D conversions."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import cv2
+import numpy as np
+
+from mvss_geo.frame import RGBDFrame
+from mvss_geo.geometry import scale_intrinsics
+
+
+def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shrink colour and depth by an integer `factor` with pixel-centre-consistent K.
+
+    Colour is area-averaged; depth is the mean of each factor x factor block, kept
+    only where every pixel of the block is valid and the block does not straddle a
+    depth edge (spread > 2 cm + 2 %), so no foreground/background mixtures appear.
+
+    Returns:
+        rgb (h x w x 3 uint8), depth_m (h x w float32), K (3x3) of the smaller images.
+    """
+    if factor == 1:
+        return rgb, depth_m, K
+    h, w = depth_m.shape
+    hs, ws = h // factor, w // factor
+    d = depth_m[: hs * factor, : ws * factor].reshape(hs, factor, ws, factor)
+    valid = d > 0
+    n = valid.sum(axis=(1, 3))
+    dmax = d.max(axis=(1, 3))
+    dmin = np.where(valid, d, np.inf).min(axis=(1, 3))
+    out = np.where(n == factor * factor, d.sum(axis=(1, 3)) / (factor * factor), 0.0)
+    out[(dmax - dmin) > 0.02 + 0.02 * dmax] = 0.0
+    rgb_s = cv2.resize(rgb[: hs * factor, : ws * factor], (ws, hs), interpolation=cv2.INTER_AREA)
+    return rgb_s, out.astype(np.float32), scale_intrinsics(K, 1.0 / factor, 1.0 / factor)
+
+
+@dataclass
+class PreparedFrame:
+    """A frame at the backend's working resolution, with lazily built Open3D views.
+
+    Attributes:
+        rgb: h x w x 3 uint8; depth_m: h x w float32 (0 invalid, clipped to depth_max);
+        K: 3x3 of the working resolution; valid_fraction: share of valid depth pixels;
+        index: position in the sequence (-1 when unknown); name: frame name.
+    """
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    K: np.ndarray
+    valid_fraction: float
+    index: int = -1
+    name: str = ""
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def signature(self) -> int:
+        """Cheap fingerprint of the depth image, to spot repeated frames."""
+        if "sig" not in self._cache:
+            self._cache["sig"] = hash(self.depth_m[::7, ::7].tobytes())
+        return self._cache["sig"]
+
+    def rgbd_t(self):
+        """open3d.t.geometry.RGBDImage (float32 colour in [0, 1], float32 metres: use depth_scale=1).
+
+        Colour is given as float: with uint8 colour the tensor Hybrid/Intensity
+        odometry of Open3D 0.20 gave run-to-run scattered results (mm-level) here.
+        """
+        if "rgbd_t" not in self._cache:
+            import open3d as o3d
+
+            self._cache["rgbd_t"] = o3d.t.geometry.RGBDImage(
+                o3d.t.geometry.Image(np.ascontiguousarray(self.rgb, dtype=np.float32) * np.float32(1.0 / 255.0)),
+                o3d.t.geometry.Image(np.ascontiguousarray(self.depth_m)),
+            )
+        return self._cache["rgbd_t"]
+
+    def K_t(self):
+        if "K_t" not in self._cache:
+            import open3d as o3d
+
+            self._cache["K_t"] = o3d.core.Tensor(self.K)
+        return self._cache["K_t"]
+
+    def points(self, stride: int = 1) -> np.ndarray:
+        """M x 3 float64 camera-frame points of valid pixels (every `stride`-th pixel)."""
+        key = ("pts", stride)
+        if key not in self._cache:
+            from mvss_geo.geometry import depth_to_points
+
+            self._cache[key] = depth_to_points(self.depth_m, self.K, stride).astype(np.float64)
+        return self._cache[key]
+
+    def cloud(self, voxel_m: float, with_color: bool = False):
+        """Voxel-downsampled legacy open3d PointCloud with normals (camera frame)."""
+        key = ("cloud", voxel_m, with_color)
+        if key not in self._cache:
+            import open3d as o3d
+
+            valid = self.depth_m > 0
+            from mvss_geo.geometry import backproject
+
+            xyz = backproject(self.depth_m, self.K)[valid].astype(np.float64)
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+            if with_color:
+                pc.colors = o3d.utility.Vector3dVector(self.rgb[valid].astype(np.float64) / 255.0)
+            pc = pc.voxel_down_sample(voxel_m)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_m * 2.5, max_nn=30))
+            pc.orient_normals_towards_camera_location(np.zeros(3))
+            self._cache[key] = pc
+        return self._cache[key]
+
+
+def prepare(frame: RGBDFrame, downsample: int = 1, depth_max: float = 3.0, depth_min: float = 0.1,
+            index: int = -1) -> PreparedFrame:
+    """Downsample, clip depth to [depth_min, depth_max] and wrap `frame` for a backend."""
+    depth = np.where(np.isfinite(frame.depth_m), frame.depth_m, 0.0).astype(np.float32)
+    rgb, depth, K = downsample_frame(frame.rgb, depth, frame.K, downsample)
+    depth = np.where((depth >= depth_min) & (depth <= depth_max), depth, 0.0).astype(np.float32)
+    return PreparedFrame(rgb=rgb, depth_m=depth, K=np.asarray(K, dtype=np.float64),
+                         valid_fraction=float(np.count_nonzero(depth)) / depth.size,
+                         index=index, name=frame.name)
+

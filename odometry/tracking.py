@@ -1,0 +1,241 @@
+"""Tracking-loss checks and the frame-to-frame tracking loop shared by the backends.
+
+A frame whose pose cannot be measured (no valid depth, fitness too low, a jump
+larger than a camera can make between two frames, a failed solve) keeps the
+constant-velocity prediction and is flagged with the reason; tracking resumes on
+the next good frame. Nothing is ever silently turned into an identity pose.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from mvss_geo.errors import ConfigError, TrackingError
+from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.geometry import pose_difference, se3_inv
+from odometry.base import PoseSource, RelativePose, Trajectory
+from odometry.prep import PreparedFrame, prepare
+
+log = logging.getLogger(__name__)
+
+
+def invalid(reason: str, fitness: float = float("nan")) -> RelativePose:
+    """A RelativePose that carries no estimate (NaN matrix) and says why."""
+    return RelativePose(np.full((4, 4), np.nan), valid=False, fitness=fitness, information=None, reason=reason)
+
+
+@dataclass
+class LossCriteria:
+    """When a registration result is not trusted (per frame pair).
+
+    Attributes:
+        min_valid_fraction: least share of valid depth pixels in either frame.
+        min_fitness: least backend fitness (inlier share) of a registration.
+        max_translation_m / max_rotation_rad: largest believable motion between the
+            two frames registered (a 'huge jump' beyond it is a failure); for
+            non-consecutive frames the bounds are multiplied by the frame gap.
+    """
+
+    min_valid_fraction: float = 0.05
+    min_fitness: float = 0.3
+    max_translation_m: float = 0.15
+    max_rotation_rad: float = 0.35
+
+    def check(self, rel: RelativePose, gap: int = 1) -> RelativePose:
+        """Return `rel` unchanged if it passes, else an invalid copy with the reason."""
+        if not rel.valid:
+            return rel
+        T = rel.T_b_a
+        if T is None or not np.all(np.isfinite(T)):
+            return invalid("registration returned a non-finite pose", rel.fitness)
+        if np.isfinite(rel.fitness) and rel.fitness < self.min_fitness:
+            return RelativePose(T, False, rel.fitness, rel.information,
+                                f"fitness too low ({rel.fitness:.2f} < {self.min_fitness:.2f})")
+        dt = float(np.linalg.norm(T[:3, 3]))
+        dr = pose_difference(np.eye(4), T)[1]
+        g = max(1, gap)
+        if dt > self.max_translation_m * g or dr > self.max_rotation_rad * g:
+            return RelativePose(T, False, rel.fitness, rel.information,
+                                f"huge jump ({dt * 100:.1f} cm / {np.degrees(dr):.1f} deg)")
+        return rel
+
+
+class TrajectoryBuilder:
+    """Collects per-frame poses, flags, reasons and timings into a Trajectory."""
+
+    def __init__(self, sequence: RGBDSequence):
+        self.sequence = sequence
+        self.T: list[np.ndarray] = []
+        self.valid: list[bool] = []
+        self.reasons: list[str] = []
+        self.ms: list[float] = []
+
+    def add(self, T_world_cam: np.ndarray, valid: bool, reason: str, ms: float) -> None:
+        if not valid:
+            log.info("frame %d (%s) unreliable: %s", len(self.T), self._name(len(self.T)), reason)
+        self.T.append(np.asarray(T_world_cam, dtype=np.float64))
+        self.valid.append(bool(valid))
+        self.reasons.append("" if valid else (reason or "unreliable"))
+        self.ms.append(float(ms))
+
+    def _name(self, i: int) -> str:
+        names = self.sequence.frame_names
+        return names[i] if i < len(names) else str(i)
+
+    def build(self) -> Trajectory:
+        return Trajectory(T_world_cam=np.stack(self.T), timestamps=np.asarray(self.sequence.timestamps, dtype=np.float64),
+                          valid=np.array(self.valid, dtype=bool), reasons=list(self.reasons),
+                          frame_names=list(self.sequence.frame_names), ms_per_frame=np.array(self.ms))
+
+
+def initial_pose(sequence: RGBDSequence) -> np.ndarray:
+    """Pose of the first frame: its ground truth if the dataset has one, else the identity."""
+    gt = sequence.gt_poses
+    if gt is not None and len(gt) and np.all(np.isfinite(gt[0])):
+        return orthonormalize(gt[0])
+    return np.eye(4)
+
+
+def orthonormalize(T: np.ndarray) -> np.ndarray:
+    """Nearest rigid transform (rotation projected by SVD, last row [0 0 0 1]).
+
+    Dataset poses are often stored with a few digits only (7-Scenes: a 1e-3-level
+    scale error in R); `se3_inv` of such a matrix is not its inverse, which would
+    corrupt every relative initial guess derived from it.
+    """
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out = np.eye(4)
+    out[:3, :3] = R
+    out[:3, 3] = T[:3, 3]
+    return out
+
+
+def input_problems(prev: Optional[PreparedFrame], cur: PreparedFrame, t_prev: Optional[float], t_cur: float,
+                   crit: LossCriteria) -> tuple[str, str]:
+    """Problems of the input frame itself: (blocking reason, warning reason).
+
+    Blocking: no usable depth, or an exact repeat of the previous frame (no new
+    measurement). Warning: the timestamp does not increase (the pose is still
+    estimated, but the frame is flagged).
+    """
+    warn = ""
+    if t_prev is not None and not t_cur > t_prev:
+        warn = f"timestamp {t_cur:.6f} not after previous {t_prev:.6f}"
+    if cur.valid_fraction < crit.min_valid_fraction:
+        return f"no valid depth ({cur.valid_fraction * 100:.1f} % of pixels)", warn
+    if prev is not None and cur.signature == prev.signature and np.array_equal(cur.depth_m, prev.depth_m):
+        return "repeated frame (identical to the previous one)", warn
+    return "", warn
+
+
+class FrameToFrameSource(PoseSource):
+    """Base of the pairwise backends: subclasses implement `_register`.
+
+    `track` registers each frame against the last frame that was tracked well,
+    starting from the constant-velocity prediction; after a failure it tries the
+    most recent frame with depth (so that tracking re-anchors after a real jump).
+
+    Args:
+        downsample: integer image shrink factor applied before registration (K scaled).
+        depth_max: depth clipping in metres.
+        constant_velocity: initialise each registration with the previous motion.
+        criteria: LossCriteria (or a dict of its fields).
+    """
+
+    def __init__(self, downsample: int = 1, depth_max: float = 3.0, constant_velocity: bool = True,
+                 criteria: Optional[LossCriteria | dict] = None):
+        if int(downsample) < 1:
+            raise ConfigError(f"{self.name}: downsample must be >= 1, got {downsample}")
+        self.downsample = int(downsample)
+        self.depth_max = float(depth_max)
+        self.constant_velocity = bool(constant_velocity)
+        if isinstance(criteria, dict):
+            unknown = set(criteria) - set(LossCriteria.__dataclass_fields__)
+            if unknown:
+                raise ConfigError(f"{self.name}: unknown loss criteria {sorted(unknown)}")
+            criteria = LossCriteria(**criteria)
+        self.criteria = criteria or LossCriteria()
+
+    # -- to implement
+    def _register(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: np.ndarray) -> RelativePose:
+        """Raw registration (T maps source into target); checks are applied by the caller."""
+        raise NotImplementedError
+
+    # -- shared
+    def prepare(self, frame: RGBDFrame, index: int = -1) -> PreparedFrame:
+        return prepare(frame, downsample=self.downsample, depth_max=self.depth_max, index=index)
+
+    def register(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: Optional[np.ndarray] = None,
+                 gap: int = 1) -> RelativePose:
+        """Checked registration of prepared frames: T_target_source with validity."""
+        for f, role in ((source, "source"), (target, "target")):
+            if f.valid_fraction < self.criteria.min_valid_fraction:
+                return invalid(f"no valid depth in {role} frame {f.name} ({f.valid_fraction * 100:.1f} %)")
+        init = np.eye(4) if init_T_target_source is None else np.asarray(init_T_target_source, dtype=np.float64)
+        if not np.all(np.isfinite(init)):
+            init = np.eye(4)
+        try:
+            rel = self._register(source, target, init)
+        except RuntimeError as exc:  # Open3D raises RuntimeError on degenerate systems
+            return invalid(f"registration failed: {exc}")
+        return self.criteria.check(rel, gap)
+
+    def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
+        return self.register(self.prepare(frame_a), self.prepare(frame_b), init_T_b_a)
+
+    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+        from tqdm import tqdm
+
+        out = TrajectoryBuilder(sequence)
+        T0 = initial_pose(sequence)
+        timestamps = np.asarray(sequence.timestamps, dtype=np.float64)
+        good: Optional[PreparedFrame] = None  # last well-tracked frame
+        last: Optional[PreparedFrame] = None  # last frame with depth (possibly flagged)
+        T_good = T_last = T_prev = T0
+        velocity = np.eye(4)  # T_{k-1}_k of the last good step
+        prev_frame: Optional[PreparedFrame] = None
+        for i in tqdm(range(len(sequence)), disable=not progress, desc=self.name, unit="frame"):
+            frame = sequence[i]
+            t0 = time.perf_counter()
+            cur = self.prepare(frame, i)
+            block, warn = input_problems(prev_frame, cur, timestamps[i - 1] if i else None, timestamps[i], self.criteria)
+            prev_frame = cur
+            pred = T_prev @ velocity if self.constant_velocity else T_prev
+            if i == 0:
+                if block:
+                    raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
+                good = last = cur
+                out.add(T0, not warn, warn, (time.perf_counter() - t0) * 1000)
+                continue
+            if block:
+                T_cur = T_prev if block.startswith("repeated") else pred
+                out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
+                T_prev = T_cur
+                continue
+            gap = i - good.index
+            rel = self.register(cur, good, se3_inv(T_good) @ pred, gap=gap)
+            if not rel.valid and last is not good:
+                rel2 = self.register(cur, last, se3_inv(T_last) @ pred, gap=i - last.index)
+                if rel2.valid:
+                    rel = RelativePose(T_last @ rel2.T_b_a, True, rel2.fitness, rel2.information)
+                    rel.T_b_a = se3_inv(T_good) @ rel.T_b_a  # express against `good` for the update below
+            if rel.valid:
+                T_cur = T_good @ rel.T_b_a
+                velocity = se3_inv(T_prev) @ T_cur if gap == 1 else velocity
+                good, T_good = cur, T_cur
+                out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)
+            else:
+                T_cur = pred
+                out.add(T_cur, False, "; ".join(r for r in (rel.reason, warn) if r), (time.perf_counter() - t0) * 1000)
+            last, T_last = cur, T_cur
+            T_prev = T_cur
+        return out.build()

@@ -1,0 +1,115 @@
+"""End-to-end MVSS steps on a tiny 64x48 synthetic target scene: a step trains and logs; resume is exact."""
+import copy
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from adapt.losses import ucn_losses  # noqa: E402
+from adapt.mvss.config import AdaptConfig  # noqa: E402
+from adapt.mvss.pairs import sample_pairs, schedule  # noqa: E402
+from adapt.mvss.trainer import adapt, read_log  # noqa: E402
+from adapt.networks import build_network  # noqa: E402
+from adapt.preprocess import frames_to_batch  # noqa: E402
+from adapt.segmenter import Segmenter  # noqa: E402
+from mvss_geo.errors import ConfigError  # noqa: E402
+
+SIZE = (64, 48)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from mvss_geo.synth import SynthConfig, render_sequence
+
+    return render_sequence(SynthConfig.for_domain("target"), seed=1, frames=10, size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def pretrained(scene):
+    """A tiny network that already finds some objects (a few supervised steps on the scene's labels)."""
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 16))
+    batch = frames_to_batch(scene.frames[::3], SIZE)
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(15):
+        intra, inter = ucn_losses(net(batch["rgb"], batch["xyz"]), batch["labels"], max_pixels=200, generator=gen)
+        opt.zero_grad()
+        (intra + inter).backward()
+        opt.step()
+    return net.state_dict()
+
+
+def _segmenter(state) -> Segmenter:
+    net = build_network("small", widths=(8, 16, 16, 16))
+    net.load_state_dict(copy.deepcopy(state))
+    return Segmenter(net, size=SIZE, max_shift_pixels=1000, num_seeds=30)
+
+
+def test_pair_schedule():
+    assert sample_pairs(15, gap=10) == [(0, 10), (1, 11), (2, 12), (3, 13), (4, 14)]
+    assert sample_pairs(15, gap=10, stride=2) == [(0, 10), (2, 12), (4, 14)]
+    assert sample_pairs(15, gap=10, max_pairs=2) == [(0, 10), (2, 12)]
+    assert [(p.sequence, p.r) for p in schedule([12, 11], gap=10)] == [(0, 0), (0, 1), (1, 0)]
+    with pytest.raises(ConfigError):
+        sample_pairs(5, gap=0)
+
+
+def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
+    seg = _segmenter(pretrained)
+    before = [p.detach().clone() for p in seg.network.parameters()]
+    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=3, dense_anchors=32, dense_negatives=32)
+    res = adapt([scene], seg, cfg, out_dir=tmp_path)
+    recs = read_log(tmp_path / "log.jsonl")
+    assert len(recs) == 3 == res.steps
+    trained = [r for r in recs if r["losses"]]
+    assert trained and res.trained == len(trained)
+    assert set(trained[0]["losses"]) == {"intra", "mvss", "dense"}
+    assert all(r["matched"] >= 1 for r in trained)
+    changed = sum(float((a - b).abs().sum()) for a, b in zip(before, seg.network.state_dict().values()))
+    assert changed > 0
+    assert (tmp_path / "checkpoint.pt").is_file() and (tmp_path / "summary.json").is_file()
+    assert set(res.seconds) >= {"pose", "forward", "clustering", "association", "losses", "step"}
+    # ablation: without the dense loss its term disappears from the log
+    seg2 = _segmenter(pretrained)
+    adapt([scene], seg2, cfg.replace(w_dense=0.0), out_dir=tmp_path / "nodense")
+    assert all("dense" not in r["losses"] for r in read_log(tmp_path / "nodense" / "log.jsonl"))
+
+
+def test_repeated_step_on_one_pair_lowers_its_loss(scene, pretrained):
+    """Training on the same pair again lowers that pair's loss (same pseudo-labels, same samples)."""
+    from adapt.mvss.trainer import MVSSTrainer
+    from adapt.mvss.pairs import FramePair
+    from adapt.preprocess import frame_to_tensors
+
+    seg = _segmenter(pretrained)
+    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32)
+    tr = MVSSTrainer(seg, cfg)
+    tr.poses.prepare(0, scene)
+    pair = FramePair(0, 5, 8)
+    frames = (scene[5], scene[8])
+    tensors = tuple(frame_to_tensors(f, SIZE) for f in frames)
+    totals = []
+    for _ in range(4):
+        tr.step_index = 0  # same seeds every time
+        totals.append(tr.train_pair(pair, scene, frames, tensors)["total"])
+    assert totals[0] is not None and totals[-1] < totals[0]
+
+
+def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path):
+    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=4, checkpoint_every=2,
+                      dense_anchors=32, dense_negatives=32, seed=3)
+    full = _segmenter(pretrained)
+    adapt([scene], full, cfg, out_dir=tmp_path / "full")
+    part = _segmenter(pretrained)
+    adapt([scene], part, cfg, out_dir=tmp_path / "part", stop_after=2)  # "interrupted" after 2 steps
+    again = _segmenter(pretrained)  # a fresh process would start from the shipped weights
+    res = adapt([scene], again, cfg, out_dir=tmp_path / "part")
+    assert res.steps == 4
+    for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
+        assert torch.equal(a, b)
+    strip = lambda recs: [{k: v for k, v in r.items() if k != "seconds"} for r in recs]  # noqa: E731
+    assert strip(read_log(tmp_path / "full" / "log.jsonl")) == strip(read_log(tmp_path / "part" / "log.jsonl"))
+    # resuming with other options is refused
+    with pytest.raises(ConfigError, match="other options"):
+        adapt([scene], _segmenter(pretrained), cfg.replace(lr=1e-2), out_dir=tmp_path / "part")

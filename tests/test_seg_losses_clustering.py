@@ -1,0 +1,104 @@
+"""Losses on hand-made embeddings and mean-shift clustering on planted clusters."""
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from adapt.clustering import farthest_point_seeds, mean_shift_cluster, merge_seeds
+from adapt.losses import inter_cluster_loss, intra_cluster_loss, ucn_losses
+
+
+def _planted(H=24, W=32, noise=0.0, seed=0):
+    lab = torch.zeros(H, W, dtype=torch.long)
+    lab[2:10, 3:12] = 1
+    lab[12:22, 15:30] = 2
+    lab[3:9, 20:28] = 3
+    means = torch.eye(64)[:4]  # orthogonal: D_kl = 0.5 for every pair
+    emb = means[lab].permute(2, 0, 1)
+    if noise:
+        g = torch.Generator().manual_seed(seed)
+        emb = F.normalize(emb + noise * torch.randn(emb.shape, generator=g), dim=0)
+    return emb, lab
+
+
+def test_perfectly_separated_clusters_give_zero_losses():
+    emb, lab = _planted()
+    assert intra_cluster_loss(emb[None], lab[None]).item() == 0.0
+    assert inter_cluster_loss(emb[None], lab[None]).item() == 0.0
+
+
+def test_intra_loss_value_by_hand():
+    # cluster 0: 60 pixels at e0, 40 at a unit vector with cos 0.5 to e0 (d = 0.25 to e0).
+    x = torch.zeros(64, 1, 100)
+    x[0, 0, :60] = 1.0
+    x[0, 0, 60:] = 0.5
+    x[1, 0, 60:] = math.sqrt(0.75)
+    lab = torch.zeros(1, 100, dtype=torch.long)
+    mu = F.normalize(x[:, 0, :].mean(dim=1), dim=0)
+    d = (1 - x[:, 0, :].t() @ mu) / 2
+    active = d > 0.02
+    expected = (d[active] ** 2).sum() / max(int(active.sum()), 50)
+    got = intra_cluster_loss(x, lab)
+    assert got.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert got.item() > 0
+
+
+def test_inter_loss_value_by_hand_and_ignore_label():
+    # two clusters whose means coincide: D = 0, loss = 2 * 0.5^2 / 1 = 0.5 (ordered pairs / (K(K-1)/2))
+    emb = torch.zeros(64, 2, 2)
+    emb[0] = 1.0
+    lab = torch.tensor([[0, 0], [1, -1]])
+    assert inter_cluster_loss(emb, lab).item() == pytest.approx(0.5)
+    intra, inter = ucn_losses(emb, lab)
+    assert intra.item() == 0.0 and inter.item() == pytest.approx(0.5)
+    # all ignored: zero, with a gradient path
+    e = emb.clone().requires_grad_(True)
+    z = intra_cluster_loss(e, torch.full((2, 2), -1))
+    z.backward()
+    assert z.item() == 0.0 and e.grad is not None
+
+
+def test_pixel_sampling_uses_the_generator():
+    emb, lab = _planted(noise=0.3)
+    a = intra_cluster_loss(emb, lab, max_pixels=10, generator=torch.Generator().manual_seed(1))
+    b = intra_cluster_loss(emb, lab, max_pixels=10, generator=torch.Generator().manual_seed(1))
+    c = intra_cluster_loss(emb, lab, max_pixels=10, generator=torch.Generator().manual_seed(2))
+    assert a.item() == b.item() and a.item() != c.item()
+
+
+def test_mean_shift_recovers_planted_clusters():
+    emb, lab = _planted(noise=0.05)
+    out = mean_shift_cluster(emb, torch.ones(lab.shape, dtype=torch.bool))
+    assert out.shape == lab.shape and out.dtype == torch.long
+    assert (out[lab == 0] == 0).all()  # the largest cluster is background
+    found = [torch.unique(out[lab == k]).tolist() for k in (1, 2, 3)]
+    assert all(len(f) == 1 and f[0] > 0 for f in found) and len({f[0] for f in found}) == 3
+    assert set(torch.unique(out).tolist()) == {0, 1, 2, 3}
+    assert torch.equal(out, mean_shift_cluster(emb, None))  # deterministic
+
+
+def test_clusters_without_depth_are_dropped_and_no_depth_gives_background():
+    emb, lab = _planted(noise=0.02)
+    valid = torch.ones(lab.shape, dtype=torch.bool)
+    valid[lab == 3] = False
+    out = mean_shift_cluster(emb, valid)
+    assert (out[lab == 3] == 0).all() and len(torch.unique(out)) == 3
+    assert (mean_shift_cluster(emb, torch.zeros_like(valid)) == 0).all()
+
+
+def test_single_object_and_empty_table():
+    emb, lab = _planted()
+    one = torch.eye(64)[(lab == 2).long()].permute(2, 0, 1)
+    out = mean_shift_cluster(one, None)
+    assert set(torch.unique(out).tolist()) == {0, 1} and (out[lab == 2] == 1).all()
+    flat = torch.eye(64)[torch.zeros_like(lab)].permute(2, 0, 1)
+    assert (mean_shift_cluster(flat, None) == 0).all()
+
+
+def test_seed_helpers():
+    X = torch.eye(8)[[0, 0, 1, 1, 2]]
+    idx = farthest_point_seeds(X, 3, torch.Generator().manual_seed(0))
+    assert sorted(set(X[idx].argmax(1).tolist())) == [0, 1, 2]
+    Z = F.normalize(torch.tensor([[1.0, 0.0], [1.0, 0.01], [0.0, 1.0]]), dim=1)
+    assert merge_seeds(Z, 0.04).tolist() == [0, 0, 1]

@@ -1,0 +1,74 @@
+"""The `sfm` pose source: registry entry point, forward-backward check, chaining; the baselines."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from adapt.pose.checkpoint import save_checkpoint
+from adapt.pose.network import PoseExpNet
+from adapt.pose.source import SfMPoseSource
+from mvss_geo.errors import ConfigError
+from mvss_geo.geometry import relative_pose
+from odometry import registry
+from sfm_helpers import plane_sequence
+
+
+class ConstantPoseNet(PoseExpNet):
+    """Returns the same pose vector whatever the order of the images: inconsistent unless zero."""
+
+    def __init__(self, vec):
+        super().__init__(output_exp=False)
+        self.vec = torch.tensor(vec, dtype=torch.float32)
+
+    def forward(self, target, refs):
+        return self.vec.expand(target.shape[0], 1, 6).clone(), []
+
+
+def test_registry_finds_sfm_and_baselines_by_entry_point(tmp_path):
+    assert {"sfm", "identity", "constvel"} <= set(registry.available())
+    path = save_checkpoint(tmp_path / "w.pt", PoseExpNet(), config={"size": [64, 48]})
+    src = registry.create("sfm", weights=str(path))
+    assert isinstance(src, SfMPoseSource) and src.size == (64, 48)
+    with pytest.raises(ConfigError):
+        registry.create("sfm")  # neither weights nor net
+
+
+def test_forward_backward_flags_an_inconsistent_pair():
+    seq = plane_sequence(4)
+    bad = SfMPoseSource(net=ConstantPoseNet([0.1, 0, 0, 0, 0, 0]), size=(64, 48))
+    rel = bad.estimate(seq[0], seq[1])
+    assert not rel.valid and "forward-backward" in rel.reason
+    np.testing.assert_allclose(rel.T_b_a[:3, 3], [0.1, 0, 0], atol=1e-6)  # the estimate is kept, only flagged
+    good = SfMPoseSource(net=ConstantPoseNet([0, 0, 0, 0, 0, 0]), size=(64, 48))
+    assert good.estimate(seq[0], seq[1]).valid
+
+
+def test_track_chains_and_flags_rather_than_hides():
+    seq = plane_sequence(5)
+    traj = SfMPoseSource(net=ConstantPoseNet([0.1, 0, 0, 0, 0, 0]), size=(64, 48), batch_size=2).track(seq)
+    assert len(traj) == 5 and traj.valid[0] and not traj.valid[1:].any()
+    assert all("forward-backward" in r for r in traj.reasons[1:])
+    np.testing.assert_allclose(traj.T_world_cam[0], seq.gt_poses[0])
+    # T_b_a = +0.1 m x each step, so the camera moves -0.1 m x per frame
+    np.testing.assert_allclose(relative_pose(traj.T_world_cam[0], traj.T_world_cam[4])[:3, 3], [0.4, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(traj.T_world_cam[4][:3, 3] - traj.T_world_cam[0][:3, 3], [-0.4, 0, 0], atol=1e-6)
+
+
+def test_baselines():
+    seq = plane_sequence(5)
+    ident = registry.create("identity").track(seq)
+    assert np.allclose(ident.T_world_cam, seq.gt_poses[0])
+    cv = registry.create("constvel").track(seq)
+    np.testing.assert_allclose(cv.T_world_cam[1], seq.gt_poses[1], atol=1e-9)  # its velocity is the GT step 0->1
+    est = registry.create("constvel")
+    with pytest.raises(ConfigError):
+        est.estimate(seq[0], seq[1])  # no velocity known yet
+
+
+def test_odometry_import_stays_torch_free():
+    code = ("import sys, odometry, odometry.registry as r; names = r.available(); r.create('identity'); "
+            "assert 'sfm' in names; bad = [m for m in ('torch', 'adapt.pose.source') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
