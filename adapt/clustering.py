@@ -73,7 +73,7 @@ def mean_shift_cluster(
     merge_dist: float = 0.04,
     min_valid_fraction: float = 0.8,
     min_pixels: Optional[int] = None,
-    max_shift_pixels: int = 4000,
+    max_shift_pixels: int = 2000,
     seed: int = 0,
 ) -> torch.Tensor:
     """Cluster one embedding image into objects.

@@ -40,9 +40,20 @@ class EmbeddingNet(nn.Module):
 
     def forward(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
         """rgb, xyz: Bx3xHxW -> Bx64xHxW, L2-normalised over channels."""
+        self._check(rgb, xyz)
+        return F.normalize(self.features(rgb, xyz), p=2, dim=1)
+
+    def _check(self, rgb: torch.Tensor, xyz: torch.Tensor) -> None:
         if rgb.shape != xyz.shape or rgb.dim() != 4 or rgb.shape[1] != 3:
             raise ValueError(f"{self.config_name}: rgb {tuple(rgb.shape)} and xyz {tuple(xyz.shape)} must both be Bx3xHxW")
-        return F.normalize(self.features(rgb, xyz), p=2, dim=1)
+
+    def forward_strided(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """(unit-norm embeddings at the network's last resolution before the final upsampling, its stride).
+
+        Training losses computed there (with labels[:, ::stride, ::stride]) skip the
+        full-resolution upsampling and its backward pass. Default: `forward`, stride 1.
+        """
+        return self.forward(rgb, xyz), 1
 
     @property
     def num_parameters(self) -> int:
@@ -89,20 +100,30 @@ class SmallEmbeddingNet(EmbeddingNet):
         self.xyz_stream = _SmallStream((c2, c4, c8))
         self.context = nn.Sequential(_conv_gn(c8, cc, dilation=2), _conv_gn(cc, cc, dilation=4))
         self.up4 = _conv_gn(cc + c4, c8)
-        self.up2 = _conv_gn(c8 + c2, 48)
-        self.head = nn.Conv2d(48, dim, 1)
+        self.up2 = _conv_gn(c8 + c2, 32)
+        self.head = nn.Conv2d(32, dim, 1)
 
     @staticmethod
     def _up_cat(x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
         return torch.cat([x, skip], dim=1)
 
-    def features(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+    def features_stride2(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
         f2, f4, f8 = (a + b for a, b in zip(self.rgb_stream(rgb), self.xyz_stream(xyz)))
         x = self.context(f8)
         x = self.up4(self._up_cat(x, f4))
         x = self.up2(self._up_cat(x, f2))
-        return F.interpolate(self.head(x), size=rgb.shape[-2:], mode="bilinear", align_corners=False)
+        return self.head(x)
+
+    def features(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        return F.interpolate(self.features_stride2(rgb, xyz), size=rgb.shape[-2:], mode="bilinear",
+                             align_corners=False)
+
+    def forward_strided(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, int]:
+        self._check(rgb, xyz)
+        if rgb.shape[-1] % 2 or rgb.shape[-2] % 2:
+            return self.forward(rgb, xyz), 1
+        return F.normalize(self.features_stride2(rgb, xyz), p=2, dim=1), 2
 
 
 # --------------------------------------------------------------------- ucn

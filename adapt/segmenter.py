@@ -27,7 +27,7 @@ class ClusterOptions:
     merge_dist: float = 0.04
     min_valid_fraction: float = 0.8
     min_pixels: Union[int, None] = None
-    max_shift_pixels: int = 4000
+    max_shift_pixels: int = 2000
     seed: int = 0
 
     @classmethod

@@ -58,6 +58,7 @@ class TrainConfig:
     delta: float = 0.5
     max_pixels: int = 1000
     augment: bool = True          # depth noise, ellipse dropout, colour jitter, horizontal flip (UCN-style)
+    strided_loss: bool = True     # losses on the network's stride-2 output (small net): ~40 % faster steps
     checkpoint_every: int = 250
     log_every: int = 50
     max_bad_steps: int = 25
@@ -289,8 +290,12 @@ def train_segmentation(
         batch = make_batch(samples, batch_indices(len(samples), cfg.batch_size, cfg.seed, step), cfg.augment, gen)
         for g in opt.param_groups:
             g["lr"] = _lr_at(cfg, step)
-        emb = network(batch["rgb"], batch["xyz"])
-        intra, inter = ucn_losses(emb, batch["labels"], cfg.alpha, cfg.delta, cfg.max_pixels, gen)
+        if cfg.strided_loss:
+            emb, stride = network.forward_strided(batch["rgb"], batch["xyz"])
+        else:
+            emb, stride = network(batch["rgb"], batch["xyz"]), 1
+        labels = batch["labels"][:, ::stride, ::stride]
+        intra, inter = ucn_losses(emb, labels, cfg.alpha, cfg.delta, cfg.max_pixels, gen)
         loss = cfg.intra_weight * intra + cfg.inter_weight * inter
         opt.zero_grad(set_to_none=True)
         ok = bool(torch.isfinite(loss))

@@ -54,27 +54,32 @@ def reproject_baseline(depth_r, K_r, T_t_r, K_t, target_shape, depth_t=None, abs
     return valid
 
 
-def median_time(fn, repeat: int) -> float:
+def median_time(fn, repeat: int, clock=time.process_time) -> float:
+    """Median seconds of fn() over `repeat` runs. The default clock is this process's CPU time, which
+    a machine shared with other jobs inflates much less than wall time (use --wall for wall time)."""
     fn()
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return float(np.median(times))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=30)
+    ap.add_argument("--wall", action="store_true", help="time with the wall clock instead of CPU time")
     args = ap.parse_args()
+    clock = time.perf_counter if args.wall else time.process_time
+    kind = "wall" if args.wall else "CPU"
     depth, K, T, labels = scene()
-    t_rep = median_time(lambda: reproject(depth, K, T, K, depth.shape, depth_t=depth), args.repeat)
-    t_base = median_time(lambda: reproject_baseline(depth, K, T, K, depth.shape, depth_t=depth), args.repeat)
+    t_rep = median_time(lambda: reproject(depth, K, T, K, depth.shape, depth_t=depth), args.repeat, clock)
+    t_base = median_time(lambda: reproject_baseline(depth, K, T, K, depth.shape, depth_t=depth), args.repeat, clock)
     rep = reproject(depth, K, T, K, depth.shape, depth_t=depth)
     same = np.mean(rep.valid == reproject_baseline(depth, K, T, K, depth.shape, depth_t=depth))
-    t_warp = median_time(lambda: warp_labels(labels, rep, depth.shape), args.repeat)
-    print(f"reproject 640x480 (with target depth): median {t_rep * 1e3:.1f} ms over {args.repeat} runs")
+    t_warp = median_time(lambda: warp_labels(labels, rep, depth.shape), args.repeat, clock)
+    print(f"reproject 640x480 (with target depth): median {t_rep * 1e3:.1f} ms {kind} time over {args.repeat} runs")
     print(f"baseline (skeleton) reproject: median {t_base * 1e3:.1f} ms; speed-up {t_base / t_rep:.2f}x; "
           f"same valid mask on {same * 100:.3f} % of pixels")
     print(f"warp_labels 640x480: median {t_warp * 1e3:.1f} ms; valid pixels {rep.valid.mean():.3f}")

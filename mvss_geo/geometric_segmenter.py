@@ -5,7 +5,7 @@
 2. Keep points between `plane_dist_m` and `max_height_m` above it (the table and
    whatever lies below it, e.g. the floor, are background).
 3. Euclidean clustering of the kept points: connected components of the pixel
-   grid where 4-neighbours closer than `link_dist_m` (plus `link_rel` * depth)
+   grid where 4-neighbours closer than `link_dist_m` + `link_rel` * z + `link_px` * z / fx
    in 3D are linked (the image-grid equivalent of DBSCAN, linear time), or
    Open3D DBSCAN with `method="dbscan"`.
 4. Drop clusters with fewer than `min_points` points, number the rest 1..N by
@@ -40,6 +40,7 @@ class GeometricSegmenter:
     max_height_m: float = 0.4
     link_dist_m: float = 0.01
     link_rel: float = 0.01
+    link_px: float = 1.5          # plus this many pixel footprints (z / fx): neighbours of low-resolution images
     min_points: int = 40
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
@@ -73,7 +74,7 @@ class GeometricSegmenter:
         fg = valid & (height > self.plane_dist_m) & (height < self.max_height_m)
         if fg.sum() < self.min_points:
             return labels
-        comp = self._cluster_grid(xyz, fg) if self.method == "grid" else self._cluster_dbscan(xyz, fg)
+        comp = self._cluster_grid(xyz, fg, float(K[0, 0])) if self.method == "grid" else self._cluster_dbscan(xyz, fg)
         ids, counts = np.unique(comp[comp >= 0], return_counts=True)
         order = [i for i in np.argsort(-counts, kind="stable") if counts[i] >= self.min_points]
         remap = np.zeros(int(ids.max()) + 2 if len(ids) else 1, dtype=np.int32)
@@ -82,7 +83,7 @@ class GeometricSegmenter:
         labels[comp >= 0] = remap[comp[comp >= 0]]
         return labels
 
-    def _cluster_grid(self, xyz: np.ndarray, fg: np.ndarray) -> np.ndarray:
+    def _cluster_grid(self, xyz: np.ndarray, fg: np.ndarray, fx: float) -> np.ndarray:
         h, w = fg.shape
         index = np.full((h, w), -1, dtype=np.int64)
         index[fg] = np.arange(int(fg.sum()))
@@ -91,7 +92,8 @@ class GeometricSegmenter:
         for dy, dx in ((0, 1), (1, 0)):
             a = fg[: h - dy, : w - dx] & fg[dy:, dx:]
             d = np.linalg.norm(xyz[: h - dy, : w - dx] - xyz[dy:, dx:], axis=-1)
-            tol = self.link_dist_m + self.link_rel * z[: h - dy, : w - dx]
+            zz = z[: h - dy, : w - dx]
+            tol = self.link_dist_m + self.link_rel * zz + self.link_px * zz / fx
             a &= d < tol
             rows.append(index[: h - dy, : w - dx][a])
             cols.append(index[dy:, dx:][a])

@@ -97,7 +97,11 @@ def atomic_imwrite(path: PathLike, image: np.ndarray, rgb: bool = True) -> Path:
             img = img[..., ::-1]
         elif img.shape[2] == 4:
             img = img[..., [2, 1, 0, 3]]
-    ok, enc = cv2.imencode(path.suffix or ".png", np.ascontiguousarray(img))
+    try:
+        ok, enc = cv2.imencode(path.suffix or ".png", np.ascontiguousarray(img))
+    except cv2.error as exc:
+        raise DataError(f"{path}: cannot encode a {img.dtype} image of shape {img.shape} as {path.suffix}: "
+                        f"{str(exc).strip().splitlines()[-1]}") from None
     if not ok:
         raise DataError(f"{path}: cannot encode a {img.dtype} image of shape {img.shape} as {path.suffix}")
     return atomic_write_bytes(path, enc.tobytes())

@@ -99,3 +99,42 @@ def evaluate_segmenter(segmenter: FrameSegmenter, sequences: Iterable[RGBDSequen
 
 TABLE_HEADER = ("| method | Overlap P | Overlap R | Overlap F | Boundary P | Boundary R | Boundary F | images |\n"
                 "|---|---|---|---|---|---|---|---|")
+
+
+# ------------------------------------------------------------------ output
+def label_palette(n: int) -> np.ndarray:
+    """(n + 1) x 3 uint8 distinct colours; row 0 (background) is black."""
+    rng = np.random.default_rng(12345)
+    pal = rng.integers(40, 256, size=(max(n, 1) + 1, 3)).astype(np.uint8)
+    pal[0] = 0
+    return pal
+
+
+def overlay_labels(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """HxWx3 uint8: objects tinted with one colour each, their boundaries white, background untouched."""
+    lab = np.clip(labels, 0, None).astype(np.int64)
+    pal = label_palette(int(lab.max()))
+    out = rgb.astype(np.float32)
+    fg = lab > 0
+    out[fg] = (1 - alpha) * out[fg] + alpha * pal[lab[fg]]
+    edge = np.zeros_like(fg)
+    edge[:, :-1] |= lab[:, :-1] != lab[:, 1:]
+    edge[:-1, :] |= lab[:-1, :] != lab[1:, :]
+    out[edge & (fg | np.roll(fg, 1, 0) | np.roll(fg, 1, 1))] = 255
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def safe_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "frame"
+
+
+def write_segmentation(out_dir: Union[str, Path], frame: RGBDFrame, labels: np.ndarray) -> tuple[Path, Path]:
+    """out_dir/labels/NAME.png (uint8, uint16 above 255 objects; 0 background) and out_dir/overlay/NAME.png."""
+    from mvss_geo.io_utils import atomic_imwrite
+
+    out_dir = Path(out_dir)
+    name = safe_name(frame.name)
+    lab = np.asarray(labels)
+    lab_png = atomic_imwrite(out_dir / "labels" / f"{name}.png", lab.astype(np.uint8 if lab.max() < 256 else np.uint16))
+    ov_png = atomic_imwrite(out_dir / "overlay" / f"{name}.png", overlay_labels(frame.rgb, lab))
+    return lab_png, ov_png

@@ -23,6 +23,14 @@ from odometry.prep import PreparedFrame, prepare
 log = logging.getLogger(__name__)
 
 
+def _short(exc: Exception) -> str:
+    """Open3D error text without its ANSI colours and source location."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+    return text.split(": ")[-1] if "Open3D Error" in text else text
+
+
 def invalid(reason: str, fitness: float = float("nan")) -> RelativePose:
     """A RelativePose that carries no estimate (NaN matrix) and says why."""
     return RelativePose(np.full((4, 4), np.nan), valid=False, fitness=fitness, information=None, reason=reason)
@@ -103,9 +111,11 @@ def initial_pose(sequence: RGBDSequence) -> np.ndarray:
 def orthonormalize(T: np.ndarray) -> np.ndarray:
     """Nearest rigid transform (rotation projected by SVD, last row [0 0 0 1]).
 
-    Dataset poses are often stored with a few digits only (7-Scenes: a 1e-3-level
-    scale error in R); `se3_inv` of such a matrix is not its inverse, which would
-    corrupt every relative initial guess derived from it.
+    Dataset poses are often stored with a few digits only (7-Scenes: a 1e-4-level
+    scale error in R) and Open3D results carry float32 rounding; `se3_inv` of such a
+    matrix is not its inverse, and relative initial guesses computed as
+    inv(T_ref) @ T_pred then grow the error threefold per frame until tracking
+    diverges. Every pose composed here goes through this function.
     """
     T = np.array(T, dtype=np.float64)
     U, _, Vt = np.linalg.svd(T[:3, :3])
@@ -186,7 +196,9 @@ class FrameToFrameSource(PoseSource):
         try:
             rel = self._register(source, target, init)
         except RuntimeError as exc:  # Open3D raises RuntimeError on degenerate systems
-            return invalid(f"registration failed: {exc}")
+            return invalid(f"registration failed: {_short(exc)}")
+        if rel.valid and np.all(np.isfinite(rel.T_b_a)):
+            rel.T_b_a = orthonormalize(rel.T_b_a)
         return self.criteria.check(rel, gap)
 
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
@@ -229,7 +241,7 @@ class FrameToFrameSource(PoseSource):
                     rel = RelativePose(T_last @ rel2.T_b_a, True, rel2.fitness, rel2.information)
                     rel.T_b_a = se3_inv(T_good) @ rel.T_b_a  # express against `good` for the update below
             if rel.valid:
-                T_cur = T_good @ rel.T_b_a
+                T_cur = orthonormalize(T_good @ rel.T_b_a)
                 velocity = se3_inv(T_prev) @ T_cur if gap == 1 else velocity
                 good, T_good = cur, T_cur
                 out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)

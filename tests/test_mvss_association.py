@@ -132,3 +132,19 @@ def test_consistency_score_perfect_and_split():
     b = associate(lab, split, depth, depth, K, np.eye(4))
     s = pair_consistency(lab, split, b).score
     assert 0.5 < s < 0.9
+
+
+def test_sequence_consistency_of_ground_truth_labels_is_high_and_drops_with_a_wrong_pose():
+    from mvss_geo.consistency import sequence_consistency
+    from mvss_geo.synth import SynthConfig, render_sequence
+
+    cfg = SynthConfig.for_domain("target", sensor=False)
+    seq = render_sequence(cfg.replace(arc_deg=[20.0, 30.0]), seed=3, frames=8, size=(80, 60))
+    oracle = sequence_consistency(seq, lambda f: f.labels, gap=3, stride=2)
+    assert len(oracle.pairs) == 3 and oracle.score > 0.9
+    wrong = np.repeat(seq.gt_poses[:1], len(seq), axis=0)  # "the camera never moved"
+    assert sequence_consistency(seq, lambda f: f.labels, wrong, gap=3, stride=2).score < oracle.score - 0.1
+    # one blob cut at a column that moves from frame to frame: inconsistent across views
+    drifting = sequence_consistency(seq, lambda f: (f.labels > 0).astype(np.int32) * (np.arange(f.width) < 40 + f.timestamp),
+                                  gap=3, stride=2)
+    assert drifting.score < oracle.score

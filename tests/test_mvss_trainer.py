@@ -113,3 +113,51 @@ def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path):
     # resuming with other options is refused
     with pytest.raises(ConfigError, match="other options"):
         adapt([scene], _segmenter(pretrained), cfg.replace(lr=1e-2), out_dir=tmp_path / "part")
+
+
+def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
+    seg = _segmenter(pretrained)
+    cfg = AdaptConfig(pose="sfm", pose_options={"size": [64, 48]}, gap=3, max_pairs_per_sequence=2,
+                      dense_anchors=32, dense_negatives=32)
+    res = adapt([scene], seg, cfg, out_dir=tmp_path)
+    recs = read_log(tmp_path / "log.jsonl")
+    assert all("pose" in r["losses"] for r in recs)
+    before = res.poses.net.state_dict()
+    fresh = type(res.poses)(options={"size": [64, 48]})  # same seed: the untrained network
+    assert any(not torch.equal(a, b) for a, b in zip(before.values(), fresh.net.state_dict().values()))
+
+
+def test_geometric_provider_skips_pairs_over_unreliable_frames(scene, pretrained, tmp_path):
+    """A tracked trajectory with one unreliable frame: every pair spanning it is skipped and counted;
+    the fb check re-registers the pair (here: a fake backend that answers with gt, so it passes)."""
+    import numpy as np
+
+    from mvss_geo.geometry import relative_pose
+    from odometry.base import PoseSource, RelativePose, Trajectory
+    from odometry.registry import register
+
+    @register("fake-gt-test")
+    class FakeGT(PoseSource):
+        calls = 0
+
+        def estimate(self, frame_a, frame_b, init_T_b_a=None):
+            FakeGT.calls += 1
+            return RelativePose(relative_pose(frame_a.T_world_cam, frame_b.T_world_cam))
+
+        def track(self, sequence, progress=False):
+            valid = np.ones(len(sequence), bool)
+            valid[4] = False
+            return Trajectory(sequence.gt_poses, sequence.timestamps, valid,
+                              ["lost" if not v else "" for v in valid])
+
+    cfg = AdaptConfig(pose="fake-gt-test", gap=3, dense_anchors=16, dense_negatives=16)
+    res = adapt([scene], _segmenter(pretrained), cfg.replace(max_pairs_per_sequence=None), out_dir=tmp_path / "a")
+    recs = read_log(tmp_path / "a" / "log.jsonl")
+    spanning = [r for r in recs if r["r"] <= 4 <= r["t"]]
+    assert res.skipped_pose == len(spanning) == 4
+    assert all(not r["pose_valid"] and "lost" in r["skipped"] for r in spanning)
+    assert recs[-1]["skipped_pose_so_far"] == 4
+    FakeGT.calls = 0
+    res = adapt([scene], _segmenter(pretrained), cfg.replace(pose_check="fb", max_pairs_per_sequence=2),
+                out_dir=tmp_path / "b")
+    assert FakeGT.calls == 4 and res.skipped_pose == 0  # forward + backward for each of the 2 pairs

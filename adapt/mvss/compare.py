@@ -54,6 +54,7 @@ class CompareConfig:
     eval_max_frames: Optional[int] = 16
     weights: Optional[str] = None
     supervised_weights: Optional[str] = None
+    supervised_steps: int = 0   # no supervised checkpoint: fine-tune the pretrained one this long on the adapt labels
     adapt: dict = field(default_factory=dict)   # AdaptConfig overrides shared by every MVSS row
     overlays: int = 3
 
@@ -71,12 +72,27 @@ class CompareConfig:
         return d
 
 
+def target_config(frames: int):
+    """The target-domain SynthConfig whose camera moves per frame as in a 256-frame scene.
+
+    The generator spreads its arc (60-180 degrees) over however many frames are rendered;
+    a shorter scene gets a proportionally shorter arc, so a gap of 10 frames means the
+    same viewpoint change as in GraspNet's 256-frame videos.
+    """
+    from mvss_geo.synth import SynthConfig
+
+    synth = SynthConfig.for_domain("target")
+    if frames < 256:
+        synth = synth.replace(arc_deg=[a * frames / 256 for a in synth.arc_deg])
+    return synth
+
+
 def render_benchmark(cfg: CompareConfig, progress: bool = False) -> tuple[list, list]:
     """(adapt sequences, held-out sequences) rendered in memory."""
     from mvss_geo.datasets.graspnet_writer import scene_seed, split_scene_ids
-    from mvss_geo.synth import SynthConfig, render_sequence
+    from mvss_geo.synth import render_sequence
 
-    synth = SynthConfig.for_domain("target")
+    synth = target_config(cfg.frames)
     out = []
     for split, n in (("adapt", cfg.adapt_scenes), ("heldout", cfg.heldout_scenes)):
         seqs = []
@@ -128,8 +144,10 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
                 rows.append(row)
                 continue
         if name == "supervised" and not Path(sup).is_file():
-            log.warning("no supervised checkpoint at %s: row skipped", sup)
-            continue
+            if not cfg.supervised_steps:
+                log.warning("no supervised checkpoint at %s: row skipped (see --supervised-steps)", sup)
+                continue
+            sup = str(finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, out_dir / "supervised_finetuned.pt"))
         row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
                        adapt_seqs, held_seqs, out_dir, progress)
         row["compare_config"] = cfg.to_dict()
@@ -143,15 +161,34 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
     return report
 
 
+def finetune_supervised(weights: str, sequences, steps: int, out: Path) -> Path:
+    """Stand-in upper bound when no supervised checkpoint exists: the pretrained network trained
+    `steps` more steps with labels (UCN losses, adapt.train_seg) on every 2nd frame of `sequences`."""
+    from adapt.train_seg import SegSamples, TrainConfig, train_segmentation
+
+    if Path(out).is_file():
+        return Path(out)
+    seg = load_segmenter(weights)
+    samples = SegSamples.from_frames([s[i] for s in sequences for i in range(0, len(s), 2)], seg.size)
+    train_segmentation(seg.network, samples, TrainConfig(steps=steps), out=out, clustering=seg.clustering,
+                       meta={"kind": "supervised fine-tune (mvss compare)", "from": weights}, progress=False)
+    return Path(out)
+
+
 def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held_seqs, out_dir: Path,
              progress: bool) -> dict:
     seg = load_segmenter(weights)
     row: dict = {"name": name, "weights": weights}
+    before = None
+    if cfg.overlays and overrides is not None:
+        from adapt.mvss.report import overlay_indices
+
+        before = seg.segment_batch([held_seqs[0][i] for i in overlay_indices(held_seqs[0], cfg.overlays)])
     if overrides is not None:
         acfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
         log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
         res = adapt(adapt_seqs, seg, acfg, out_dir=out_dir / "runs" / name, resume=True, progress=progress,
-                    meta={"command": "mvss compare", "row": name})
+                    meta={"command": "mvss compare", "row": name}, trajectory_dir=out_dir / "trajectories")
         row["adapt_config"] = acfg.to_dict()
         row["run"] = res.as_dict()
         if acfg.pose == "sfm":
@@ -169,7 +206,7 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     if cfg.overlays:
         from adapt.mvss.report import write_overlays
 
-        row["overlays"] = write_overlays(seg, held_seqs[0], out_dir / "overlays" / name, cfg.overlays)
+        row["overlays"] = write_overlays(seg, held_seqs[0], out_dir / "overlays" / name, cfg.overlays, before)
     log.info("row %s: held-out Overlap F %.1f, Boundary F %.1f", name, row["heldout_scenes"]["overlap_f"],
              row["heldout_scenes"]["boundary_f"])
     return row

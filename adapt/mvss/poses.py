@@ -107,13 +107,21 @@ class TrackedPairPoses(PairPoses):
         from odometry.registry import create
 
         self.name = name
-        self.source = create(name, **(options or {}))
+        self.options = dict(options or {})
+        self.source = create(name, **self.options)
         self.check = check
         self.max_translation_m = max_translation_m
         self.max_rotation_rad = max_rotation_rad
 
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
-        cached = None if cache_dir is None else Path(cache_dir) / f"trajectory_{seq_index:03d}_{self.name}.npz"
+        cached = None
+        if cache_dir is not None:
+            import hashlib
+            import json
+
+            key = hashlib.sha1(json.dumps([sequence.name, str(sequence.path), len(sequence), self.options],
+                                          sort_keys=True, default=str).encode()).hexdigest()[:10]
+            cached = Path(cache_dir) / f"trajectory_{seq_index:03d}_{self.name}_{key}.npz"
         if cached is not None and cached.is_file():
             self.trajectories[seq_index] = load_trajectory(cached)
             return
@@ -164,5 +172,5 @@ def build_pair_poses(name: str, check: str = "trajectory", options: Optional[dic
     if name == "sfm":
         from adapt.mvss.sfm import SfMPairPoses
 
-        return SfMPairPoses(check=check, options=options, **kwargs)
+        return SfMPairPoses(check=check, options=options)
     return TrackedPairPoses(name, check, options)

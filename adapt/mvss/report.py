@@ -30,17 +30,26 @@ def overlay(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndar
     return np.where(m, (1 - alpha) * img + alpha * col, img).clip(0, 255).astype(np.uint8)
 
 
-def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3) -> list[str]:
-    """For `n` frames spread over `sequence`: image | ground truth | prediction, one PNG each."""
-    idx = np.linspace(0, len(sequence) - 1, n).round().astype(int) if n > 1 else [0]
-    paths = []
-    frames = [sequence[int(i)] for i in idx]
+def overlay_indices(sequence, n: int = 3) -> list[int]:
+    """`n` frame indices spread over a sequence."""
+    return [int(i) for i in np.linspace(0, len(sequence) - 1, n).round()] if n > 1 else [0]
+
+
+def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optional[list] = None) -> list[str]:
+    """For `n` frames spread over `sequence`: image | ground truth | [before |] prediction, one PNG each.
+
+    `before`: predictions of the same frames by another network (e.g. the pretrained one), shown
+    before this segmenter's.
+    """
+    idx = overlay_indices(sequence, n)
+    frames = [sequence[i] for i in idx]
     preds = segmenter.segment_batch(frames)
-    for i, f, p in zip(idx, frames, preds):
+    paths = []
+    for k, (i, f, p) in enumerate(zip(idx, frames, preds)):
         gt = f.labels if f.labels is not None else np.zeros_like(p)
-        panel = np.concatenate([f.rgb, overlay(f.rgb, gt), overlay(f.rgb, p)], axis=1)
-        path = Path(out_dir) / f"{sequence.name}_{int(i):04d}.png"
-        atomic_imwrite(path, panel)
+        tiles = [f.rgb, overlay(f.rgb, gt)] + ([overlay(f.rgb, before[k])] if before is not None else []) + [overlay(f.rgb, p)]
+        path = Path(out_dir) / f"{sequence.name}_{i:04d}.png"
+        atomic_imwrite(path, np.concatenate(tiles, axis=1))
         paths.append(str(path))
     return paths
 
@@ -121,7 +130,8 @@ def _table(rows: list[dict], split: str) -> list[str]:
         s = r[split]
         ate = "" if r.get("ate_m") is None else f"{100 * r['ate_m']:.2f}"
         pps = f"{r['run']['pairs_per_second']:.2f}" if r.get("run") else ""
-        lines.append(f"| {r['name']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + f" | {ate} | {pps} |")
+        label = r["name"] + (" (fine-tuned here with adapt-scene labels)" if "supervised_finetuned" in str(r.get("weights")) else "")
+        lines.append(f"| {label} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + f" | {ate} | {pps} |")
     return lines
 
 
@@ -165,7 +175,7 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         md.append(f"- speed ({default_pose}, end to end incl. tracking): {t['pairs_per_second']:.2f} pairs/s; "
                   "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in t["seconds_by_stage"].items()))
         md.append(f"- peak memory of the compare process: {t['peak_rss_mb']:.0f} MB")
-    md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`; overlays (image | gt | prediction): "
+    md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`; overlays (image | gt | [pretrained |] this row, on the first held-out scene): "
            "`overlays/ROW/`.", ""]
     paths["md"] = str(atomic_write_text(out_dir / "report.md", "\n".join(md)))
     return paths

@@ -67,6 +67,7 @@ class AdaptResult:
     peak_rss_mb: float = 0.0
     out_dir: Optional[Path] = None
     trajectories: dict = field(default_factory=dict)
+    poses: Optional[PairPoses] = None
 
     @property
     def pairs_per_second(self) -> float:
@@ -247,6 +248,7 @@ def adapt(
     progress: bool = False,
     stop_after: Optional[int] = None,
     meta: Optional[dict] = None,
+    trajectory_dir: Optional[Path] = None,
 ) -> AdaptResult:
     """Adapt `segmenter` (its network is trained in place) by one online MVSS pass over `sequences`.
 
@@ -256,6 +258,8 @@ def adapt(
             `adapt.checkpoint.load_segmenter`) and summary.json go. None: nothing is written.
         resume: continue from out_dir/checkpoint.pt when it exists (same options required).
         stop_after: stop after this many steps of this call (tests of interruption).
+        trajectory_dir: where tracked trajectories are cached (default: out_dir); runs on the same
+            sequences with the same pose source can share it.
     Returns:
         AdaptResult with counts, time by stage and peak memory.
     """
@@ -300,7 +304,7 @@ def adapt(
         seq = sequences[pair.sequence]
         if pair.sequence not in prepared:
             with _Timer(trainer.result.seconds)("pose"):
-                trainer.poses.prepare(pair.sequence, seq, out_dir)
+                trainer.poses.prepare(pair.sequence, seq, trajectory_dir or out_dir)
             prepared.add(pair.sequence)
         for k in [k for k in cache if k[0] != pair.sequence or k[1] < pair.r]:
             del cache[k]
@@ -331,6 +335,7 @@ def adapt(
     res.peak_rss_mb = peak_rss_mb()
     res.out_dir = out_dir
     res.trajectories = dict(trainer.poses.trajectories)
+    res.poses = trainer.poses
     if out_dir is not None:
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": finished,
                                                      "pairs_scheduled": len(plan)})

@@ -20,6 +20,7 @@ from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_ba
 from adapt.pose.checkpoint import load_network
 from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
 from adapt.pose.network import PoseExpNet, pose_vec_to_mat
+from adapt.pose.refine import refine_pose_vectors
 
 log = logging.getLogger(__name__)
 
@@ -34,13 +35,16 @@ class SfMPoseSource(PoseSource):
         max_translation_m, max_rotation_rad: forward-backward thresholds (paper / MVSS code: 0.05 m, 0.1 rad).
         batch_size: pairs per network call in `track`.
         threads: torch CPU threads (None: leave torch's setting).
+        refine_steps: test-time photometric refinement iterations per pair (0: the network alone).
+        refine_lr: Adam step of that refinement (metres / radians).
     """
 
     name = "sfm"
 
     def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
-                 max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None) -> None:
+                 max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
+                 refine_steps: int = 0, refine_lr: float = 2e-3) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -55,20 +59,30 @@ class SfMPoseSource(PoseSource):
         self.max_translation_m = float(max_translation_m)
         self.max_rotation_rad = float(max_rotation_rad)
         self.batch_size = int(batch_size)
+        self.refine_steps = int(refine_steps)
+        self.refine_lr = float(refine_lr)
         if threads is not None:
             torch.set_num_threads(int(threads))
 
     # ---------------------------------------------------------------- core
-    @torch.no_grad()
     def predict(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> tuple[np.ndarray, np.ndarray]:
-        """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability)."""
+        """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability).
+
+        With `refine_steps` > 0 the network's poses are refined photometrically (adapt.pose.refine).
+        """
         was_training = self.net.training
         self.net.eval()
-        tgt = torch.stack([t.rgb_float() for t, _ in pairs]) * 2 - 1
-        ref = torch.stack([r.rgb_float() for _, r in pairs]) * 2 - 1
-        pose, masks = self.net(tgt, ref)
+        tgt = torch.stack([t.rgb_float() for t, _ in pairs])
+        ref = torch.stack([r.rgb_float() for _, r in pairs])
+        with torch.no_grad():
+            pose, masks = self.net(tgt * 2 - 1, ref * 2 - 1)
         self.net.train(was_training)
-        T = pose_vec_to_mat(pose[:, 0], self.net.rotation).double().numpy()
+        vec = pose[:, 0]
+        if self.refine_steps > 0:
+            depth = torch.stack([t.depth for t, _ in pairs])
+            K = torch.stack([t.K for t, _ in pairs])
+            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation)
+        T = pose_vec_to_mat(vec, self.net.rotation).double().numpy()
         fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
         return T, fit
 

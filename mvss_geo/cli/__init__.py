@@ -9,6 +9,8 @@ from mvss_geo.command_line import make_main
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "pretrain": ("mvss_geo.cli.pretrain", "train the segmentation network with labels (pretraining, supervised upper bound)"),
+    "segment": ("mvss_geo.cli.segment", "label every frame of an RGB-D sequence (network or geometric segmenter)"),
+    "eval-seg": ("mvss_geo.cli.eval_seg", "Overlap/Boundary P/R/F of a segmenter on a split of a labelled dataset"),
     "synth": ("mvss_geo.cli.synth", "render synthetic tabletop RGB-D scenes (GraspNet layout) with a domain gap"),
     "contact-sheet": ("mvss_geo.cli.contact_sheet", "PNG grid of a few frames of a dataset: RGB, depth, labels"),
     "train-pose": ("mvss_geo.cli.train_pose", "unsupervised pretraining of the SfMLearner pose network (L_pose)"),

@@ -15,14 +15,14 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
     g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
     g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
-    g.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: AdaptConfig.lr)")
+    g.add_argument("--lr", type=float, default=None, help="Adam learning rate; if omitted: AdaptConfig.lr")
     g.add_argument("--no-mvss", action="store_true", help="ablation: drop L_mvss")
     g.add_argument("--no-dense", action="store_true", help="ablation: drop L_dense")
     g.add_argument("--no-intra", action="store_true", help="ablation: drop L_intra")
     g.add_argument("--iou-direction", choices=("both", "rt", "tr", "min"), default="both",
                    help="IoU of the association: both directions (paper) or r->t only (published code)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
 
 def config_from_args(args: argparse.Namespace, **extra):
@@ -44,9 +44,9 @@ def config_from_args(args: argparse.Namespace, **extra):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="RGB-D sequence folders (any layout open_sequence reads)")
-    p.add_argument("--weights", default=None, help="segmentation checkpoint to adapt (default: the shipped pretrained one)")
+    p.add_argument("--weights", default=None, help="segmentation checkpoint to adapt; if omitted: the shipped pretrained one")
     p.add_argument("--out", required=True, help="output folder: checkpoint.pt, log.jsonl, config.json, summary.json")
-    p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence (default: all)")
+    p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence; if omitted: all")
     p.add_argument("--checkpoint-every", type=int, default=50, help="steps between checkpoints (0: only at the end)")
     p.add_argument("--no-resume", action="store_true", help="start over even if OUT has a checkpoint")
     p.add_argument("--no-progress", action="store_true")

@@ -21,10 +21,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every N-th frame (reduced: 4)")
     p.add_argument("--eval-max-frames", type=int, default=None, help="at most this many evaluated frames per scene")
+    p.add_argument("--gap", type=int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
-    p.add_argument("--lr", type=float, default=None, help="adaptation learning rate (default: AdaptConfig.lr)")
-    p.add_argument("--weights", default=None, help="pretrained checkpoint (default: the shipped one)")
-    p.add_argument("--supervised-weights", default=None, help="supervised checkpoint (default: the shipped one)")
+    p.add_argument("--lr", type=float, default=None, help="adaptation learning rate; if omitted: AdaptConfig.lr")
+    p.add_argument("--weights", default=None, help="pretrained checkpoint; if omitted: the shipped one")
+    p.add_argument("--supervised-weights", default=None, help="supervised checkpoint; if omitted: the shipped one")
+    p.add_argument("--supervised-steps", type=int, default=0,
+                   help="without a supervised checkpoint: fine-tune the pretrained one this many steps on the "
+                        "adapt scenes' labels as the upper bound (0: skip the row)")
     p.add_argument("--seed", type=int, default=0, help="benchmark seed (scene layouts)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true")
@@ -34,7 +38,8 @@ def build_config(args: argparse.Namespace):
     from adapt.mvss.compare import CompareConfig
 
     kw: dict = {"seed": args.seed, "default_pose": args.default_pose, "no_dense": not args.no_ablation,
-                "weights": args.weights, "supervised_weights": args.supervised_weights}
+                "weights": args.weights, "supervised_weights": args.supervised_weights,
+                "supervised_steps": args.supervised_steps}
     for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
@@ -47,6 +52,8 @@ def build_config(args: argparse.Namespace):
     adapt_kw = {}
     if args.lr is not None:
         adapt_kw["lr"] = args.lr
+    if args.gap is not None:
+        adapt_kw["gap"] = args.gap
     if args.max_pairs is not None:
         adapt_kw["max_pairs_per_sequence"] = args.max_pairs
     kw["adapt"] = adapt_kw

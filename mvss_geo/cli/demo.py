@@ -9,11 +9,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=96, help="frames of the scene")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(320, 240), help="render resolution")
     p.add_argument("--scene", type=int, default=100, help="target scene id (100.. are the held-out ids)")
-    p.add_argument("--pose", default="posegraph", help="pose source (default: the geometric posegraph)")
+    p.add_argument("--pose", default="posegraph", help="pose source; if omitted: the geometric posegraph")
     p.add_argument("--gap", type=int, default=10)
     p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--weights", default=None, help="checkpoint to adapt (default: the shipped pretrained one)")
-    p.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (16 frames at 80x60, gap 4)")
+    p.add_argument("--weights", default=None, help="checkpoint to adapt; if omitted: the shipped pretrained one")
+    p.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (12 frames at 80x60, gap 4)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--no-progress", action="store_true")
 
@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.tiny:
-        args.frames, args.size, args.gap = 16, (80, 60), 4
+        args.frames, args.size, args.gap = 12, (80, 60), 4
     res = run_demo(out_dir=args.out, frames=args.frames, size=tuple(args.size), scene=args.scene, pose=args.pose,
                    gap=args.gap, lr=args.lr, weights=args.weights, progress=not args.no_progress,
                    print_fn=lambda s: print(s, flush=True))

@@ -21,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-sensor", action="store_true", help="clean depth and colour (no Kinect model)")
     p.add_argument("--depth-noise", type=float, help="multiplier of the depth noise sigma (1 = default)")
     p.add_argument("--color-noise", type=float, help="colour noise sigma on 0..255")
+    p.add_argument("--png-level", type=int, default=1, choices=range(0, 10), metavar="0-9",
+                   help="zlib level of rgb/depth PNGs (0: stored, fastest, about 3x larger)")
     p.add_argument("--config", help="JSON file of SynthConfig options (applied before the flags)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="any SynthConfig option, e.g. --set texture_prob=0.5 --set 'holes=[0,8]'")
@@ -76,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     n = len(split_scene_ids(cfg.domain, args.split, args.scenes))
     with tqdm(total=n * args.frames, unit="frame", desc=f"synth {cfg.domain}") as bar:
         ids = write_dataset(args.out, cfg, args.scenes, args.frames, args.seed, args.split,
-                            (args.width, args.height), progress=bar.update)
+                            (args.width, args.height), progress=bar.update,
+                            png_level=args.png_level)
     print(f"{len(ids)} scenes ({args.frames} frames, {args.width}x{args.height}, domain {cfg.domain}) in {args.out}: "
           f"scene ids {ids[0]}..{ids[-1]}; splits in {args.out}/splits.json")
     return 0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 from pathlib import Path
 from typing import Callable, Optional, Union
@@ -25,7 +26,7 @@ import numpy as np
 
 from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.geometry import se3_inv
-from mvss_geo.io_utils import atomic_save_npy, atomic_write_bytes, atomic_write_json
+from mvss_geo.io_utils import atomic_save_npy, atomic_write_json
 from mvss_geo.synth.config import SynthConfig
 from mvss_geo.synth.renderer import Render, render_scene_iter
 
@@ -61,21 +62,34 @@ def split_of(domain: str, scene_id: int) -> str:
     return "heldout" if domain == "target" and scene_id >= 100 else ("adapt" if domain == "target" else "train")
 
 
-def _png(path: Path, image: np.ndarray) -> None:
-    ok, enc = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+def _png(path: Path, image: np.ndarray, level: int) -> None:
+    """PNG written to a temporary name, then renamed (atomic against interruption; no fsync per frame:
+    the scene's COMPLETE marker is written after an os.sync, see write_scene)."""
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level]
+    if level == 0:  # stored: skip the row filters too, they only help compression
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    ok, enc = cv2.imencode(".png", image, params)
     if not ok:
         raise DataError(f"{path}: cannot encode {image.dtype} image of shape {image.shape}")
-    atomic_write_bytes(path, enc.tobytes())
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(enc.tobytes())
+    os.replace(tmp, path)
 
 
-def write_frame(folder: Path, index: int, render: Render) -> None:
-    """rgb/, depth/ (uint16 mm, 0 = missing) and label/ (uint8, or uint16 above 255 objects) PNGs of one frame."""
+def write_frame(folder: Path, index: int, render: Render, png_level: int = PNG_LEVEL) -> None:
+    """rgb/, depth/ (uint16 mm, 0 = missing) and label/ (uint8, or uint16 above 255 objects) PNGs of one frame.
+
+    png_level: zlib level of rgb and depth (0 = stored: fastest, 3x larger); labels always use 1.
+    """
     name = f"{index:04d}.png"
-    _png(folder / "rgb" / name, np.ascontiguousarray(render.rgb[..., ::-1]))
+    for sub in ("rgb", "depth", "label"):
+        (folder / sub).mkdir(parents=True, exist_ok=True)
+    _png(folder / "rgb" / name, np.ascontiguousarray(render.rgb[..., ::-1]), png_level)
     depth_mm = np.clip(np.rint(render.depth_m * 1000.0), 0, 65535).astype(np.uint16)
-    _png(folder / "depth" / name, depth_mm)
+    _png(folder / "depth" / name, depth_mm, png_level)
     labels = render.labels
-    _png(folder / "label" / name, labels.astype(np.uint8 if labels.max() < 256 else np.uint16))
+    _png(folder / "label" / name, labels.astype(np.uint8 if labels.max() < 256 else np.uint16), 1)
 
 
 def scene_folder(root: Union[str, Path], scene_id: int) -> Path:
@@ -83,7 +97,8 @@ def scene_folder(root: Union[str, Path], scene_id: int) -> Path:
 
 
 def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed: int, frames: int = 256,
-                size: tuple[int, int] = (640, 480), progress: Optional[Callable[[int], None]] = None) -> bool:
+                size: tuple[int, int] = (640, 480), progress: Optional[Callable[[int], None]] = None,
+                png_level: int = PNG_LEVEL) -> bool:
     """Render scene `scene_id` of the dataset `seed` into ROOT and mark it COMPLETE.
 
     Returns False when the scene was already complete (with the same config, seed, frames
@@ -114,7 +129,7 @@ def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed
     poses = []
     K = None
     for i, r in enumerate(render_scene_iter(config, s_seed, frames, size)):
-        write_frame(folder, i, r)
+        write_frame(folder, i, r, png_level)
         poses.append(r.T_world_cam)
         K = r.K
         if progress is not None:
@@ -124,6 +139,7 @@ def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed
     atomic_save_npy(folder / "camera_poses.npy", se3_inv(poses_w[0]) @ poses_w)
     atomic_save_npy(folder / "cam0_wrt_table.npy", poses_w[0])
     atomic_write_json(folder / "synth.json", {**meta, "config": config.to_dict()})
+    os.sync()  # the frames are on disk before the marker that says so
     atomic_write_json(complete, meta)
     return True
 
@@ -163,7 +179,7 @@ def _record_splits(root: Path, config: SynthConfig, seed: int, frames: int, size
 
 def write_dataset(root: Union[str, Path], config: SynthConfig, scenes: int, frames: int = 256, seed: int = 0,
                   split: str = "all", size: tuple[int, int] = (640, 480),
-                  progress: Optional[Callable[[int], None]] = None) -> list[int]:
+                  progress: Optional[Callable[[int], None]] = None, png_level: int = PNG_LEVEL) -> list[int]:
     """Write `scenes` scenes of `split` (each split with "all") into ROOT; returns the scene ids.
 
     Resumable and idempotent: complete scenes are skipped, half-written ones redone.
@@ -172,6 +188,6 @@ def write_dataset(root: Union[str, Path], config: SynthConfig, scenes: int, fram
     ids = split_scene_ids(config.domain, split, scenes)
     _record_splits(root, config, seed, frames, size, ids)
     for sid in ids:
-        if not write_scene(root, sid, config, seed, frames, size, progress) and progress is not None:
+        if not write_scene(root, sid, config, seed, frames, size, progress, png_level) and progress is not None:
             progress(frames)
     return ids

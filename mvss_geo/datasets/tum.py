@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 
 from mvss_geo.datasets.base import FileSequence, FrameFiles, K_from_params
-from mvss_geo.errors import DataError, TrajectoryError
+from mvss_geo.errors import DataError
 from mvss_geo.frame import validate_intrinsics
 
 log = logging.getLogger(__name__)
@@ -132,10 +132,7 @@ class TUMSequence(FileSequence):
         if gt_file.is_file():
             from mvss_geo.trajectory_io import read_tum
 
-            try:
-                gt_t, gt_T = read_tum(gt_file)
-            except TrajectoryError:
-                raise
+            gt_t, gt_T = read_tum(gt_file)  # TrajectoryError (a DataError) names file and line
             if len(gt_t):
                 gt = np.full((len(stamps), 4, 4), np.nan)
                 idx = np.clip(np.searchsorted(gt_t, stamps), 1, max(len(gt_t) - 1, 1))

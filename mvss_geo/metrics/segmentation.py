@@ -61,7 +61,7 @@ def _f(p: float, r: float) -> float:
 
 def seg2bmap(mask: np.ndarray) -> np.ndarray:
     """DAVIS boundary map of a binary mask: True where the pixel differs from its right, lower or
-    lower-right neighbour (outside the image counts as background; last row/column as DAVIS)."""
+    lower-right neighbour; neighbours outside the image are not compared (DAVIS `seg2bmap`)."""
     seg = np.asarray(mask, dtype=bool)
     e = np.zeros_like(seg)
     s = np.zeros_like(seg)

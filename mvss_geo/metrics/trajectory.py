@@ -164,7 +164,7 @@ def associated_poses(ref: TrajectoryLike, est: TrajectoryLike, max_diff: float =
         stamps = t_r[i_r]
     A, B = T_r[i_r], T_e[i_e]
     ok = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
-    return np.asarray(stamps)[ok] if len(stamps) == len(ok) else stamps, A[ok], B[ok]
+    return np.asarray(stamps)[ok], A[ok], B[ok]
 
 
 # ---------------------------------------------------------------- alignment

@@ -47,16 +47,17 @@ def frame_panel(frame: RGBDFrame, caption: str = "", tile_width: int = 320) -> n
     h = int(round(frame.height * tile_width / frame.width))
     row = np.concatenate([cv2.resize(t, (tile_width, h), interpolation=cv2.INTER_NEAREST) for t in tiles], axis=1)
     if caption:
-        cv2.putText(row, caption, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(row, caption, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        (tw, th), base = cv2.getTextSize(caption, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+        cv2.rectangle(row, (0, 0), (tw + 8, th + base + 6), (0, 0, 0), -1)
+        cv2.putText(row, caption, (4, th + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return row
 
 
 def contact_sheet(sequences: Sequence[tuple[str, RGBDSequence]], frames_per_sequence: int = 2,
-                  tile_width: int = 320) -> np.ndarray:
+                  tile_width: int = 320, columns: int = 1) -> np.ndarray:
     """Grid image (RGB uint8): for each (caption, sequence), `frames_per_sequence` evenly spaced frames.
 
-    Rows are frames, columns RGB | depth | labels; two frame rows side by side per sheet row.
+    Each frame is a panel RGB | depth | labels; `columns` panels side by side per sheet row.
     """
     rows = []
     for caption, seq in sequences:
@@ -65,9 +66,11 @@ def contact_sheet(sequences: Sequence[tuple[str, RGBDSequence]], frames_per_sequ
             rows.append(frame_panel(seq[int(i)], f"{caption} frame {int(i)}", tile_width))
     if not rows:
         raise DataError("contact sheet: no frames to show")
-    w = max(r.shape[1] for r in rows)
-    rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0))) for r in rows]
-    return np.concatenate(rows, axis=0)
+    h, w = max(r.shape[0] for r in rows), max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, h - r.shape[0]), (0, w - r.shape[1]), (0, 0))) for r in rows]
+    rows += [np.zeros_like(rows[0])] * (-len(rows) % columns)
+    sheet_rows = [np.concatenate(rows[i:i + columns], axis=1) for i in range(0, len(rows), columns)]
+    return np.concatenate(sheet_rows, axis=0)
 
 
 def open_scenes(path: Union[str, Path], max_scenes: int = 2) -> list[tuple[str, RGBDSequence]]:

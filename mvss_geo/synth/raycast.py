@@ -24,6 +24,7 @@ class Hits:
     t: np.ndarray        # float32 ray parameter (= depth for rays with unit camera z)
     gid: np.ndarray      # uint32 geometry id
     normal: np.ndarray   # H x W x 3 float32 triangle normal (world)
+    n_dot_d: np.ndarray  # float32 normal . ray direction (shading and incidence reuse it)
 
 
 def _cast(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: np.ndarray, threads: int):
@@ -38,7 +39,8 @@ def cast_full(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: np.n
     """Trace every pixel. dirs: H x W x 3 float32 world ray directions."""
     h, w = dirs.shape[:2]
     t, g, n = _cast(rc, origin, dirs.reshape(-1, 3), threads)
-    return Hits(t.reshape(h, w), g.reshape(h, w), n.reshape(h, w, 3))
+    nd = np.einsum("ij,ij->i", n, dirs.reshape(-1, 3))
+    return Hits(t.reshape(h, w), g.reshape(h, w), n.reshape(h, w, 3), nd.reshape(h, w))
 
 
 def _expand(a: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -74,14 +76,17 @@ def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: 
     g = _expand(gc, h, w)
     n = _expand(nc, h, w)
     offs = _expand(off, h, w)
+    nd = np.einsum("ijk,ijk->ij", n, dirs)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (offs - n @ origin.astype(np.float32)) / np.einsum("ijk,ijk->ij", n, dirs)
+        t = (offs - n @ origin.astype(np.float32)) / nd
     t[g == INVALID_ID] = np.inf
     t[::2, ::2] = tc
     idx = np.flatnonzero(need)
     if idx.size:
-        t2, g2, n2 = _cast(rc, origin, dirs.reshape(-1, 3)[idx], threads)
+        d2 = dirs.reshape(-1, 3).take(idx, axis=0)
+        t2, g2, n2 = _cast(rc, origin, d2, threads)
         t.reshape(-1)[idx] = t2
         g.reshape(-1)[idx] = g2
         n.reshape(-1, 3)[idx] = n2
-    return Hits(t.astype(np.float32, copy=False), g, n)
+        nd.reshape(-1)[idx] = np.einsum("ij,ij->i", n2, d2)
+    return Hits(t.astype(np.float32, copy=False), g, n, nd)

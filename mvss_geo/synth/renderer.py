@@ -11,19 +11,19 @@ import logging
 from dataclasses import dataclass
 from typing import Optional
 
+import cv2
 import numpy as np
 import open3d as o3d
 
 from mvss_geo.frame import InMemorySequence, RGBDFrame
 from mvss_geo.synth.camera import camera_path, intrinsics, random_views
 from mvss_geo.synth.config import SynthConfig
-from mvss_geo.synth.scene import Scene, sample_scene
-from mvss_geo.synth.sensor import sensor_colour, sensor_depth
-from mvss_geo.synth.textures import Material, MaterialTable, shade
+from mvss_geo.synth.raycast import INVALID_ID, cast_adaptive, cast_full
+from mvss_geo.synth.scene import FLOOR_DEPTH_M, Scene, sample_scene
+from mvss_geo.synth.sensor import colour_noise_bank, sensor_colour, sensor_depth
+from mvss_geo.synth.textures import FLAT, Material, MaterialTable, shade
 
 log = logging.getLogger(__name__)
-
-INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
 
 
 @dataclass
@@ -48,10 +48,14 @@ class SceneRenderer:
 
     Args:
         threads: ray-casting threads (1 by default: the generator is meant to run one per core).
+        adaptive: trace about a third of the rays (mvss_geo/synth/raycast.py; identical but for
+            surfaces under ~2 px); None: on from 320 pixels wide.
     """
 
-    def __init__(self, scene: Scene, config: SynthConfig, width: int = 640, height: int = 480, threads: int = 1):
+    def __init__(self, scene: Scene, config: SynthConfig, width: int = 640, height: int = 480, threads: int = 1,
+                 adaptive: Optional[bool] = None):
         self.scene, self.config, self.width, self.height, self.threads = scene, config, width, height, threads
+        self.adaptive = width >= 320 if adaptive is None else adaptive
         self.K = intrinsics(config, width, height)
         self._rc = o3d.t.geometry.RaycastingScene(nthreads=threads)
         materials: list[Material] = []
@@ -60,7 +64,8 @@ class SceneRenderer:
 
         def add(mesh: o3d.geometry.TriangleMesh, material: Material, origin: np.ndarray, yaw: float, inst: int):
             gid = self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-            assert gid == len(materials), "RaycastingScene geometry ids are expected to be consecutive"
+            if gid != len(materials):
+                raise RuntimeError(f"RaycastingScene returned geometry id {gid}, expected {len(materials)}")
             materials.append(material)
             frames.append((origin, yaw))
             instances.append(inst)
@@ -79,10 +84,20 @@ class SceneRenderer:
         #: geometry id -> instance label (last entry: no hit)
         self.instance_of_geometry = np.array(instances, dtype=np.int32)
         self.materials = MaterialTable(materials, frames)
+        # table and floor textures become images; a texel is about one pixel seen from 0.4 m
+        sx, sy = scene.table_size
+        texel = max(0.0015, 0.4 / self.K[0, 0])
+        if scene.table.material.kind != FLAT:
+            self.materials.bake(0, (-sx / 2, sx / 2), (-sy / 2, sy / 2), 0.0, texel)
+        if scene.floor.material.kind != FLAT:
+            self.materials.bake(1, (-2.5, 2.5), (-2.5, 2.5), -FLOOR_DEPTH_M, 4 * texel)
         u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
         self._dirs_cam = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
                                    np.ones_like(u)], axis=-1).reshape(-1, 3).astype(np.float32)
-        self._rays = np.empty((width * height, 6), dtype=np.float32)
+        self._dir_norm = np.linalg.norm(self._dirs_cam, axis=1)  # the same after any rotation
+        self._noise_bank = None
+        if config.sensor and config.color_noise > 0:
+            self._noise_bank = colour_noise_bank(config, np.random.default_rng([scene.seed, 4]), width, height)
 
     def render(self, T_world_cam: np.ndarray, rng: Optional[np.random.Generator] = None,
                sensor: Optional[bool] = None) -> Render:
@@ -94,32 +109,30 @@ class SceneRenderer:
         R = np.asarray(T_world_cam[:3, :3], dtype=np.float32)
         origin = np.asarray(T_world_cam[:3, 3], dtype=np.float32)
         dirs = self._dirs_cam @ R.T
-        self._rays[:, :3] = origin
-        self._rays[:, 3:] = dirs
-        hit = self._rc.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=self.threads)
-        t = hit["t_hit"].numpy()
-        gid = hit["geometry_ids"].numpy()
-        normals = hit["primitive_normals"].numpy()
+        cast = cast_adaptive if self.adaptive else cast_full
+        hits = cast(self._rc, origin, dirs.reshape(h, w, 3), self.threads)
+        gid = hits.gid.reshape(-1)
         g = np.minimum(gid, len(self.instance_of_geometry) - 1).astype(np.int32)
         missed = gid == INVALID_ID
-        depth = np.where(missed, 0.0, t).astype(np.float32)
+        depth = np.where(missed, np.float32(0.0), hits.t.reshape(-1))
         labels = self.instance_of_geometry[g]
         albedo = self.materials.albedo(g, origin, dirs, depth)
         light = self.scene.lighting
-        colour, cos_inc = shade(albedo, normals, dirs, light.direction, light.ambient, light.rgb)
-        colour[missed] = self.scene.background_rgb
-        colour = np.clip(colour, 0.0, 1.0).reshape(h, w, 3)
+        colour, cos_inc = shade(albedo, hits.normal.reshape(-1, 3), hits.n_dot_d.reshape(-1), self._dir_norm,
+                                light.direction, light.ambient, light.rgb)
+        if missed.any():
+            colour[missed] = self.scene.background_rgb
+        rgb = cv2.convertScaleAbs(colour.reshape(h, w, 3), alpha=255.0)  # rounds and saturates to uint8
         depth = depth.reshape(h, w)
         use_sensor = self.config.sensor if sensor is None else sensor
         if use_sensor:
             if rng is None:
                 raise ValueError("SceneRenderer.render: the sensor model needs an rng")
-            lum = colour.mean(axis=2)
+            lum = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
             depth_s = sensor_depth(depth, cos_inc.reshape(h, w), lum, self.config, rng)
-            rgb = sensor_colour(colour, self.config, rng)
+            rgb = sensor_colour(rgb, self.config, rng, self._noise_bank)
         else:
             depth_s = depth
-            rgb = (colour * 255.0 + 0.5).astype(np.uint8)
         return Render(rgb, depth_s, depth, labels.reshape(h, w), np.array(T_world_cam, dtype=np.float64), self.K)
 
 

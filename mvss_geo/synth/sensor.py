@@ -41,13 +41,13 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
         z = np.where(valid, fb / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
     sigma = config.depth_noise_base_m + config.depth_noise_z2 * z * z
     z = z + sigma * rng.standard_normal((h, w), dtype=np.float32)
-    u = rng.random((h, w), dtype=np.float32)
     drop = ~valid
     if config.edge_dropout > 0:
         edge = depth_edges(depth_m, config.edge_threshold_m)
         if scale >= 0.5:
             edge = cv2.dilate(edge.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        drop |= edge & (u < config.edge_dropout)
+        idx = np.flatnonzero(edge)
+        drop.reshape(-1)[idx[rng.random(idx.size, dtype=np.float32) < config.edge_dropout]] = True
     if config.grazing_deg < 90:
         drop |= cos_incidence < np.cos(np.radians(config.grazing_deg))
     if config.dark_dropout > 0:  # blobs, not salt and pepper: a smooth random field thresholded
@@ -66,12 +66,31 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
     return np.maximum(z, 0.0).astype(np.float32)
 
 
-def sensor_colour(rgb_linear: np.ndarray, config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
-    """H x W x 3 float colour (0..1) -> uint8 with blur and noise."""
-    img = rgb_linear.astype(np.float32) * 255.0
-    sigma = config.blur_sigma * img.shape[1] / 640.0
+def colour_noise_bank(config: SynthConfig, rng: np.random.Generator, width: int, height: int,
+                      margin: int = 32) -> np.ndarray:
+    """(H + margin) x (W + margin) x 3 int16 Gaussian colour noise; frames take random windows of it."""
+    n = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32) * config.color_noise
+    return np.rint(n).astype(np.int16)
+
+
+def sensor_colour(rgb: np.ndarray, config: SynthConfig, rng: np.random.Generator,
+                  bank: np.ndarray | None = None) -> np.ndarray:
+    """H x W x 3 uint8 clean colour -> uint8 with slight blur and Gaussian noise.
+
+    With `bank` (from colour_noise_bank) the noise is a random window of it (cheaper than
+    drawing 3 H W normals per frame); without, fresh noise is drawn.
+    """
+    h, w = rgb.shape[:2]
+    img = rgb
+    sigma = config.blur_sigma * w / 640.0
     if sigma > 0.2:
         img = cv2.GaussianBlur(img, (0, 0), sigma)
     if config.color_noise > 0:
-        img += config.color_noise * rng.standard_normal(img.shape, dtype=np.float32)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        if bank is None:
+            noise = np.rint(rng.standard_normal(img.shape, dtype=np.float32) * config.color_noise).astype(np.int16)
+        else:
+            dy = int(rng.integers(bank.shape[0] - h + 1))
+            dx = int(rng.integers(bank.shape[1] - w + 1))
+            noise = bank[dy:dy + h, dx:dx + w]
+        img = np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+    return img

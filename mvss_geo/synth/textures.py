@@ -60,6 +60,12 @@ def value_noise(p: np.ndarray) -> np.ndarray:
     return out
 
 
+def put_rows(out: np.ndarray, idx: np.ndarray, rows: np.ndarray) -> None:
+    """out[idx] = rows for C-contiguous N x 3 float32 arrays (as one 12-byte record per row: 3x faster)."""
+    rec = np.dtype((np.void, out.itemsize * out.shape[1]))
+    np.put(out.view(rec).reshape(-1), idx, np.ascontiguousarray(rows, dtype=out.dtype).view(rec).reshape(-1))
+
+
 class MaterialTable:
     """Per-geometry-id materials and local frames, as arrays for vectorised lookup.
 
@@ -85,31 +91,33 @@ class MaterialTable:
 
     def local_points(self, g: np.ndarray, p_world: np.ndarray) -> np.ndarray:
         """World hit points (N x 3) of rows g (N,) -> points in each row's local frame."""
-        q = p_world - self.origin[g]
-        c, s = self.cos[g], self.sin[g]
+        q = p_world - self.origin.take(g, axis=0)
+        c, s = self.cos.take(g), self.sin.take(g)
         return np.stack([c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1], q[:, 2]], axis=1)
 
     def pattern(self, k: int, gi: np.ndarray, loc: np.ndarray) -> np.ndarray:
         """Colours (N x 3) of texture kind k on rows gi at local points loc (N x 3)."""
-        s = loc * self.inv_scale[gi, None]
+        inv_scale = self.inv_scale.take(gi)
+        s = loc * inv_scale[:, None]
         c3_mask = None
         if k == STRIPES:
-            w = ((np.einsum("ij,ij->i", s, self.axis[gi]) % 1.0) < 0.5).astype(np.float32)
+            w = ((np.einsum("ij,ij->i", s, self.axis.take(gi, axis=0)) % 1.0) < 0.5).astype(np.float32)
         elif k == CHECKER:
             w = (np.floor(s).astype(np.int64).sum(axis=1) & 1).astype(np.float32)
         elif k == NOISE:
             n = 0.65 * value_noise(s) + 0.35 * value_noise(2.0 * s + 7.0)
             w = np.clip((n - 0.3) * 2.5, 0.0, 1.0)
         elif k == LABEL:  # a band of colour c2 along `axis` with lines of "print" in c3
-            a = np.einsum("ij,ij->i", loc, self.axis[gi])
-            band = self.band[gi]
+            a = np.einsum("ij,ij->i", loc, self.axis.take(gi, axis=0))
+            band = self.band.take(gi, axis=0)
             w = ((a >= band[:, 0]) & (a <= band[:, 1])).astype(np.float32)
-            lines = (a * self.inv_scale[gi] * 3.0) % 1.0 < 0.4
+            lines = (a * inv_scale * 3.0) % 1.0 < 0.4
             words = value_noise(s * 4.0) > 0.55
             c3_mask = (w > 0) & lines & words
         else:
-            return self.c1[gi]
-        col = self.c1[gi] * (1.0 - w[:, None]) + self.c2[gi] * w[:, None]
+            return self.c1.take(gi, axis=0)
+        c1 = self.c1.take(gi, axis=0)
+        col = c1 + (self.c2.take(gi, axis=0) - c1) * w[:, None]
         if c3_mask is not None:
             col[c3_mask] = self.c3[gi[c3_mask]]
         return col
@@ -131,25 +139,27 @@ class MaterialTable:
 
     def albedo(self, g: np.ndarray, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Albedo (N x 3 float32, 0..1) of hits on rows g with ray origin (3,), directions N x 3, distance t (N,)."""
-        out = self.c1[g]
-        if not self.kinds_present:
-            return out
+        out = self.c1.take(g, axis=0)
         for row, (x0, y0, inv_res, img) in self.baked.items():
             idx = np.flatnonzero(g == row)
             if idx.size == 0:
                 continue
-            p = origin[:2] + t[idx, None] * dirs[idx, :2]
-            ix = np.clip(((p[:, 0] - x0) * inv_res).astype(np.int32), 0, img.shape[1] - 1)
-            iy = np.clip(((p[:, 1] - y0) * inv_res).astype(np.int32), 0, img.shape[0] - 1)
-            out[idx] = img[iy, ix]
-        kind = self._kind_unbaked[g]
-        for k in self.kinds_present:
+            ti, di = t.take(idx), dirs.take(idx, axis=0)
+            ix = ((origin[0] - x0 + ti * di[:, 0]) * inv_res).astype(np.int32)
+            iy = ((origin[1] - y0 + ti * di[:, 1]) * inv_res).astype(np.int32)
+            np.clip(ix, 0, img.shape[1] - 1, out=ix)
+            np.clip(iy, 0, img.shape[0] - 1, out=iy)
+            put_rows(out, idx, img.reshape(-1, 3).take(iy * img.shape[1] + ix, axis=0))
+        if not self._procedural:
+            return out
+        kind = self._kind_unbaked.take(g)
+        for k in self._procedural:
             idx = np.flatnonzero(kind == k)
             if idx.size == 0:
                 continue
-            gi = g[idx]
-            p = origin + t[idx, None] * dirs[idx]
-            out[idx] = self.pattern(k, gi, self.local_points(gi, p))
+            gi = g.take(idx)
+            p = origin + t.take(idx)[:, None] * dirs.take(idx, axis=0)
+            put_rows(out, idx, self.pattern(k, gi, self.local_points(gi, p)))
         return out
 
     @property
@@ -158,21 +168,28 @@ class MaterialTable:
         kind[list(self.baked)] = FLAT
         return kind
 
+    @property
+    def _procedural(self) -> list[int]:
+        """Texture kinds evaluated per pixel (rows not baked)."""
+        return sorted(set(int(k) for k in self._kind_unbaked) - {FLAT})
 
-def shade(albedo: np.ndarray, normals: np.ndarray, dirs: np.ndarray, light_dir: np.ndarray,
-          ambient: float, light_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+
+def shade(albedo: np.ndarray, normals: np.ndarray, n_dot_d: np.ndarray, dir_norm: np.ndarray,
+          light_dir: np.ndarray, ambient: float, light_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Lambert + ambient. Normals are flipped to face the camera (thin shells are two-sided).
 
     Args:
-        albedo, normals, dirs: N x 3 (dirs need not be unit length).
+        albedo, normals: N x 3; n_dot_d: (N,) normal . ray direction; dir_norm: (N,) ray direction lengths.
         light_dir: unit vector towards the light (world).
     Returns:
-        (N x 3 linear colour, N cos of the incidence angle between ray and surface).
+        (N x 3 linear colour, (N,) cosine of the incidence angle between ray and surface).
     """
-    nd = np.einsum("ij,ij->i", normals, dirs)
-    dnorm = np.sqrt(np.einsum("ij,ij->i", dirs, dirs))
-    flip = np.where(nd > 0, -1.0, 1.0).astype(np.float32)
-    ndl = (normals @ light_dir.astype(np.float32)) * flip
-    intensity = ambient + (1.0 - ambient) * np.maximum(ndl, 0.0)
-    cos_inc = np.abs(nd) / np.maximum(dnorm, 1e-9)
-    return albedo * intensity[:, None] * light_rgb.astype(np.float32), cos_inc
+    ndl = normals @ light_dir.astype(np.float32)
+    ndl[n_dot_d > 0] *= -1.0
+    intensity = np.maximum(ndl, 0.0)
+    intensity *= 1.0 - ambient
+    intensity += ambient
+    cos_inc = np.abs(n_dot_d) / dir_norm
+    albedo *= intensity[:, None]
+    albedo *= light_rgb.astype(np.float32)
+    return albedo, cos_inc

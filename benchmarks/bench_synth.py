@@ -1,0 +1,76 @@
+"""Speed of the synthetic generator: median ms/frame for render, and for render + write (GraspNet layout).
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_synth.py --frames 24 --domain target --png-level 1
+
+Ray casting runs with one thread. Both wall-clock and process CPU time are reported, with
+the load average: on a shared machine the CPU time is the steadier of the two.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _timed(fn):
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def bench(domain: str, frames: int, width: int, height: int, png_level: int, seed: int) -> dict:
+    from mvss_geo.datasets.graspnet_writer import write_frame
+    from mvss_geo.synth import SceneRenderer, SynthConfig, camera_path, frame_rng, sample_scene
+
+    cfg = SynthConfig.for_domain(domain)
+    (renderer, w_init, c_init) = _timed(lambda: SceneRenderer(sample_scene(cfg, seed), cfg, width, height))
+    poses = camera_path(cfg, seed, frames)
+    renderer.render(poses[0], frame_rng(seed, 0))  # warm-up
+    render_w, render_c, total_w, total_c = [], [], [], []
+    for i, T in enumerate(poses):
+        _, w, c = _timed(lambda: renderer.render(T, frame_rng(seed, i)))
+        render_w.append(w)
+        render_c.append(c)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "kinect"
+        for i, T in enumerate(poses):
+            _, w, c = _timed(lambda: write_frame(folder, i, renderer.render(T, frame_rng(seed, i)), png_level))
+            total_w.append(w)
+            total_c.append(c)
+        size_mb = sum(p.stat().st_size for p in folder.rglob("*.png")) / frames / 1e6
+    med = statistics.median
+    return {"domain": domain, "init_s": w_init, "render_wall": med(render_w) * 1e3, "render_cpu": med(render_c) * 1e3,
+            "total_wall": med(total_w) * 1e3, "total_cpu": med(total_c) * 1e3, "mb_per_frame": size_mb}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=24)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--domain", choices=("target", "pretrain", "both"), default="both")
+    p.add_argument("--png-level", type=int, default=1)
+    p.add_argument("--seed", type=int, default=3)
+    args = p.parse_args()
+    load0 = os.getloadavg()[0]
+    domains = ["target", "pretrain"] if args.domain == "both" else [args.domain]
+    print(f"{args.width}x{args.height}, {args.frames} frames, PNG level {args.png_level}, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, {os.cpu_count()} CPUs, "
+          f"load average {load0:.1f} at start")
+    print(f"{'domain':9s} {'init s':>7s} {'render ms (cpu)':>16s} {'render+write ms (cpu)':>22s} "
+          f"{'fps wall (cpu)':>15s} {'MB/frame':>9s}")
+    for d in domains:
+        r = bench(d, args.frames, args.width, args.height, args.png_level, args.seed)
+        print(f"{d:9s} {r['init_s']:7.2f} {r['render_wall']:7.1f} ({r['render_cpu']:5.1f}) "
+              f"{r['total_wall']:12.1f} ({r['total_cpu']:5.1f}) "
+              f"{1e3 / r['total_wall']:7.1f} ({1e3 / r['total_cpu']:5.1f}) {r['mb_per_frame']:9.2f}")
+    print(f"load average {os.getloadavg()[0]:.1f} at end (median over frames; wall includes waiting for the CPU)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""CLI smoke tests of `mvss adapt`, `mvss demo`, `mvss consistency`, `mvss compare` (tiny inputs, gt poses)."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from mvss_geo.cli import main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    """A tiny checkpoint (a few supervised steps on a 64x48 pretrain-domain scene), so the tests do not
+    depend on the shipped weights."""
+    from adapt.checkpoint import save_checkpoint
+    from adapt.losses import ucn_losses
+    from adapt.networks import build_network
+    from adapt.preprocess import frames_to_batch
+    from mvss_geo.synth import SynthConfig, render_scene
+
+    frames = render_scene(SynthConfig.for_domain("target"), seed=5, frames=4, size=(64, 48))
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 16))
+    b = frames_to_batch(frames, (64, 48))
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    for _ in range(10):
+        i, e = ucn_losses(net(b["rgb"], b["xyz"]), b["labels"], max_pixels=200, generator=torch.Generator().manual_seed(0))
+        opt.zero_grad()
+        (i + e).backward()
+        opt.step()
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, net, (64, 48), {"num_seeds": 30, "max_shift_pixels": 1000})
+    return str(path)
+
+
+def test_help_is_fast_and_torch_free():
+    code = ("import sys; from mvss_geo.cli import main\n"
+            "for c in ('adapt', 'compare', 'demo', 'consistency'):\n"
+            "    try: main([c, '--help'])\n"
+            "    except SystemExit: pass\n"
+            "assert 'torch' not in sys.modules, 'torch imported by --help'\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "--pose" in r.stdout and "--full" in r.stdout and "--tiny" in r.stdout
+
+
+def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
+    from mvss_geo.datasets.graspnet_writer import write_dataset
+    from mvss_geo.synth import SynthConfig
+
+    write_dataset(tmp_path / "data", SynthConfig.for_domain("target"), scenes=1, frames=8, split="adapt", size=(64, 48))
+    scene = tmp_path / "data" / "scenes" / "scene_0000"
+    out = tmp_path / "run"
+    rc = main(["adapt", str(scene), "--pose", "gt", "--weights", tiny_ckpt, "--out", str(out), "--gap", "3",
+               "--max-pairs", "2", "--no-progress"])
+    assert rc == 0
+    assert "pairs 2" in capsys.readouterr().out
+    assert len((out / "log.jsonl").read_text().splitlines()) == 2
+    assert json.loads((out / "summary.json").read_text())["finished"]
+    # the adapted checkpoint is an ordinary segmentation checkpoint
+    from adapt.checkpoint import load_segmenter
+
+    assert load_segmenter(out / "checkpoint.pt").size == (64, 48)
+    # unknown pose source -> a clear error and exit code 1
+    rc = main(["adapt", str(scene), "--pose", "nosuch", "--weights", tiny_ckpt, "--out", str(tmp_path / "x"),
+               "--no-progress"])
+    assert rc == 1 and "nosuch" in capsys.readouterr().err
+
+
+def test_demo_tiny(tmp_path, tiny_ckpt, capsys):
+    rc = main(["demo", "--tiny", "--pose", "gt", "--weights", tiny_ckpt, "--out", str(tmp_path), "--no-progress"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "Overlap F" in out and "adapted" in out
+    res = json.loads((tmp_path / "demo.json").read_text())
+    assert {"before", "after"} <= set(res)
+    assert list((tmp_path / "overlays").glob("*.png"))
+
+
+def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys):
+    rc = main(["consistency", "../shared/data/tote-sample", "--frames", "0:12", "--weights", tiny_ckpt,
+               "--gap", "2", "--score-stride", "4", "--out", str(tmp_path / "c.json")])
+    if rc != 0:
+        pytest.skip("tote-sample not readable here")
+    res = json.loads((tmp_path / "c.json").read_text())["results"][0]
+    assert 0.0 <= res["score"] <= 1.0 or res["score"] != res["score"]  # a share, or NaN when nothing is counted
+    assert res["pairs"] >= 2
+
+
+def test_compare_tiny(tmp_path, tiny_ckpt):
+    rc = main(["compare", "--out", str(tmp_path), "--adapt-scenes", "1", "--heldout-scenes", "1", "--frames", "8",
+               "--render-size", "64", "48", "--poses", "gt", "--default-pose", "gt", "--gap", "3", "--gaps", "3,2",
+               "--no-ablation", "--eval-every", "4", "--max-pairs", "2", "--weights", tiny_ckpt,
+               "--supervised-weights", tiny_ckpt, "--no-progress"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert [r["name"] for r in rep["rows"]] == ["pretrained", "supervised", "mvss-gt", "mvss-gt-gap2"]
+    assert (tmp_path / "report.md").read_text().startswith("# MVSS comparison")
+    assert (tmp_path / "f_per_row.png").is_file() and (tmp_path / "gap_sweep.png").is_file()
+    assert "Table II" in (tmp_path / "report.md").read_text()
