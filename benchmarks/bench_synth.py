@@ -48,6 +48,29 @@ def bench(domain: str, frames: int, width: int, height: int, png_level: int, see
             "total_wall": med(total_w) * 1e3, "total_cpu": med(total_c) * 1e3, "mb_per_frame": size_mb}
 
 
+def geometry_agreement(size: tuple[int, int], scenes: int = 3, frames: int = 16) -> None:
+    """Share of co-visible pixels whose labels, warped by the true pose and depth, match the other view."""
+    from mvss_geo.geometry import relative_pose, reproject, warp_labels
+    from mvss_geo.synth import SynthConfig, render_scene
+
+    cfg = SynthConfig.for_domain("target")
+    pairs = [(0, 1), (0, 4), (3, 11), (15, 5)]
+    for clean, tol in ((True, (0.005, 0.005)), (False, (0.005, 0.005)), (False, (0.02, 0.03))):
+        vals = []
+        for seed in range(scenes):
+            fr = render_scene(cfg, seed, frames=frames, size=size, clean_depth=clean)
+            for i, j in pairs:
+                a, b = fr[i], fr[j]
+                rep = reproject(a.depth_m, a.K, relative_pose(a.T_world_cam, b.T_world_cam), b.K,
+                                b.depth_m.shape, depth_t=b.depth_m, abs_tol_m=tol[0], rel_tol=tol[1])
+                w = warp_labels(a.labels, rep, b.depth_m.shape)
+                m = (w >= 0) & (b.depth_m > 0)
+                vals.append(float((w[m] == b.labels[m]).mean()))
+        print(f"{size[0]}x{size[1]} {'clean' if clean else 'sensor'} depth, tolerance {tol[0] * 1000:.0f} mm + "
+              f"{tol[1] * 100:.1f} %: label agreement min {min(vals):.4f} mean {np.mean(vals):.4f} "
+              f"({scenes} scenes x {len(pairs)} pairs of a {frames}-frame arc)")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=24)
@@ -56,6 +79,7 @@ def main() -> None:
     p.add_argument("--domain", choices=("target", "pretrain", "both"), default="both")
     p.add_argument("--png-level", type=int, default=1)
     p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--geometry", action="store_true", help="also report the multi-view label agreement")
     args = p.parse_args()
     load0 = os.getloadavg()[0]
     domains = ["target", "pretrain"] if args.domain == "both" else [args.domain]
@@ -70,6 +94,9 @@ def main() -> None:
               f"{r['total_wall']:12.1f} ({r['total_cpu']:5.1f}) "
               f"{1e3 / r['total_wall']:7.1f} ({1e3 / r['total_cpu']:5.1f}) {r['mb_per_frame']:9.2f}")
     print(f"load average {os.getloadavg()[0]:.1f} at end (median over frames; wall includes waiting for the CPU)")
+    if args.geometry:
+        for size in ((64, 48), (args.width, args.height)):
+            geometry_agreement(size)
 
 
 if __name__ == "__main__":

@@ -180,6 +180,12 @@ class FrameToFrameSource(PoseSource):
         """Raw registration (T maps source into target); checks are applied by the caller."""
         raise NotImplementedError
 
+    def _reset(self) -> None:
+        """Called at the start of `track` (stateful backends clear their state here)."""
+
+    def _on_tracked(self, frame: PreparedFrame, T_world_cam: np.ndarray) -> None:
+        """Called by `track` for every frame accepted as well tracked (local models grow here)."""
+
     # -- shared
     def prepare(self, frame: RGBDFrame, index: int = -1) -> PreparedFrame:
         return prepare(frame, downsample=self.downsample, depth_max=self.depth_max, index=index)
@@ -207,6 +213,7 @@ class FrameToFrameSource(PoseSource):
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         from tqdm import tqdm
 
+        self._reset()
         out = TrajectoryBuilder(sequence)
         T0 = initial_pose(sequence)
         timestamps = np.asarray(sequence.timestamps, dtype=np.float64)
@@ -226,6 +233,7 @@ class FrameToFrameSource(PoseSource):
                 if block:
                     raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
                 good = last = cur
+                self._on_tracked(cur, T0)
                 out.add(T0, not warn, warn, (time.perf_counter() - t0) * 1000)
                 continue
             if block:
@@ -244,6 +252,7 @@ class FrameToFrameSource(PoseSource):
                 T_cur = orthonormalize(T_good @ rel.T_b_a)
                 velocity = se3_inv(T_prev) @ T_cur if gap == 1 else velocity
                 good, T_good = cur, T_cur
+                self._on_tracked(cur, T_cur)
                 out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)
             else:
                 T_cur = pred

@@ -31,6 +31,22 @@ def tiny_rgbd(h: int = 24, w: int = 32, seed: int = 0, depth_mm: int = 1000) -> 
     return rgb, depth
 
 
+def tiny_frame(h: int = 24, w: int = 32, seed: int = 0, name: str = "f0"):
+    """An RGBDFrame of `tiny_rgbd` (depth in metres) with a K centred on the image and box labels."""
+    from mvss_geo.frame import RGBDFrame
+
+    rgb, depth_mm = tiny_rgbd(h, w, seed)
+    K = np.array([[w * 0.9, 0, (w - 1) / 2], [0, w * 0.9, (h - 1) / 2], [0, 0, 1]])
+    labels = (depth_mm < depth_mm.max()).astype(np.int32) * (depth_mm > 0)
+    return RGBDFrame(rgb=rgb, depth_m=depth_mm / 1000.0, K=K, timestamp=float(seed), labels=labels, name=name)
+
+
+@pytest.fixture
+def make_frame():
+    """make_frame(h=24, w=32, seed=0) -> a tiny RGBDFrame (see `tiny_frame`)."""
+    return tiny_frame
+
+
 def write_rgb(path: Path, rgb: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     assert cv2.imwrite(str(path), rgb[..., ::-1])

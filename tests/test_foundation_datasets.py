@@ -334,3 +334,9 @@ def test_unknown_option_is_config_error(make_7scenes):
     root = make_7scenes()
     with pytest.raises(ConfigError, match="takes no option\\(s\\) eval_crop"):
         open_sequence(root, eval_crop=True)
+
+
+def test_tiny_frame_helper(make_frame):
+    f = make_frame(seed=3)
+    assert f.depth_m.dtype == np.float32 and f.depth_m[0, 0] == 0 and f.labels.max() == 1
+    assert f.timestamp == 3.0 and f.valid_depth.sum() == 24 * 32 - 1

@@ -5,7 +5,8 @@ import torch
 from adapt.pose.data import pair_batch, prepare_frame
 from adapt.pose.losses import PoseLossConfig, photometric_loss, pose_loss
 from adapt.pose.network import PoseExpNet, pose_vec_to_mat
-from mvss_geo.geometry import relative_pose
+from adapt.pose.refine import refine_pose_vectors
+from mvss_geo.geometry import backproject, project, relative_pose
 from sfm_helpers import plane_sequence
 
 SIZE = (64, 48)
@@ -17,6 +18,13 @@ def _pair(i=0, j=5, **kw):
     b = pair_batch([(prepare_frame(ft, SIZE), prepare_frame(fr, SIZE))])
     T_r_t = torch.tensor(relative_pose(ft.T_world_cam, fr.T_world_cam), dtype=torch.float32)[None]
     return b, T_r_t
+
+
+def _project(depth, K, T):
+    """Target pixels moved into the reference image by T_ref_tgt: H x W x 2."""
+    xyz = backproject(depth, K) @ T[:3, :3].T + T[:3, 3]
+    u, v, _ = project(xyz, K)
+    return np.stack([u, v], -1)
 
 
 def _photo(b, T, **cfg):
@@ -54,17 +62,19 @@ def test_auto_mask_drops_pixels_the_identity_explains():
     assert with_mask["valid"] == 0.0  # with the identity pose every pixel is "static": nothing is left
 
 
-def test_gradient_descent_on_the_pose_recovers_the_true_pose():
+def test_photometric_refinement_recovers_the_true_pose():
+    """Descending the loss over the 6 pose parameters (adapt.pose.refine) from the identity finds the
+    true pose: the warp, its direction and its gradient agree."""
     b, T = _pair()
-    vec = torch.zeros(1, 6, requires_grad=True)
-    opt = torch.optim.Adam([vec], lr=0.01)
-    for _ in range(100):
-        loss, _ = _photo(b, pose_vec_to_mat(vec), scales=4)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    est = pose_vec_to_mat(vec.detach())[0].numpy()
-    assert np.linalg.norm(est[:3, 3] - T[0, :3, 3].numpy()) < 0.3 * np.linalg.norm(T[0, :3, 3].numpy())
+    vec = refine_pose_vectors(torch.zeros(1, 6), b["target"], b["ref"], b["depth_t"], b["K"], steps=100, lr=0.01)
+    # on a plane, x-translation and y-rotation nearly trade off: compare the pixel motion they induce
+    depth, K = b["depth_t"][0, 0].numpy(), b["K"][0].numpy().astype(np.float64)
+    flow_err = np.linalg.norm(_project(depth, K, pose_vec_to_mat(vec)[0].numpy()) - _project(depth, K, T[0].numpy()), axis=-1)
+    flow_id = np.linalg.norm(_project(depth, K, np.eye(4)) - _project(depth, K, T[0].numpy()), axis=-1)
+    assert np.median(flow_err) < 0.5 and np.median(flow_id) > 5  # pixels
+    loss_est, _ = _photo(b, pose_vec_to_mat(vec), scales=1)
+    loss_id, _ = _photo(b, torch.eye(4)[None], scales=1)
+    assert float(loss_est) < 0.2 * float(loss_id)
 
 
 def test_loss_decreases_over_a_few_steps():

@@ -118,14 +118,19 @@ def test_pretrain_views_are_independent():
 
 def test_adaptive_ray_casting_matches_full():
     cfg = TARGET.replace(table_texture=False)  # no texture baking: faster, same geometry
-    r = SceneRenderer(sample_scene(cfg, 4), cfg, 320, 240, adaptive=True)
+    w, h = 323, 241  # odd sizes: the coarse grids do not tile the image exactly
+    r = SceneRenderer(sample_scene(cfg, 4), cfg, w, h)
     T = render_scene(TARGET, 4, frames=1, size=SIZE)[0].T_world_cam
-    dirs = (r._dirs_cam @ T[:3, :3].T.astype(np.float32)).reshape(240, 320, 3)
+    dirs = (r._dirs_cam @ T[:3, :3].T.astype(np.float32)).reshape(h, w, 3)
     o = T[:3, 3].astype(np.float32)
-    full, fast = cast_full(r._rc, o, dirs), cast_adaptive(r._rc, o, dirs)
-    assert (full.gid != fast.gid).mean() < 1e-3
+    full = cast_full(r._rc, o, dirs)
     hit = np.isfinite(full.t)
-    assert np.abs(full.t[hit] - fast.t[hit]).max() < 1e-3
+    for levels in (1, 2):
+        fast = cast_adaptive(r._rc, o, dirs, levels=levels)
+        assert (full.gid != fast.gid).mean() < 1e-3
+        assert (np.abs(full.t[hit] - fast.t[hit]) < 1e-4).mean() > 0.999
+        # normals may differ on pixels exactly on an edge between two triangles
+        assert (np.abs(full.n_dot_d - fast.n_dot_d)[hit] > 1e-3).mean() < 1e-2
 
 
 def test_config_rejects_unknown_and_bad_options():

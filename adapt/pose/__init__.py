@@ -6,7 +6,7 @@ Public API (imported lazily, so `adapt.pose.baselines` stays torch-free):
     prepare_frame, pair_batch, frame_pair_batch (data)
     TrainConfig, train_pose                     (train)
     save_checkpoint, load_checkpoint, load_network (checkpoint)
-    SfMPoseSource                               (source)
+    SfMPoseSource, refine_pose_vectors          (source, test-time refinement)
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ _EXPORTS = {
     "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PreparedFrame": "data",
     "TrainConfig": "train", "train_pose": "train",
     "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_network": "checkpoint",
-    "SfMPoseSource": "source",
+    "SfMPoseSource": "source", "refine_pose_vectors": "refine",
 }
 __all__ = sorted(_EXPORTS)
 

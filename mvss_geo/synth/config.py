@@ -76,6 +76,7 @@ class SynthConfig:
     dark_dropout: float = 0.5            # drop probability on very dark surfaces
     dark_threshold: float = 0.08         # shaded luminance (0..1) below which a surface is "dark"
     grazing_deg: float = 80.0            # no depth beyond this incidence angle
+    range_m: Range = (0.2, 4.0)          # no depth outside this working range (clean depth has none)
     color_noise: float = 4.0             # sigma on 0..255
     blur_sigma: float = 0.7              # Gaussian blur of the colour image (px at 640x480); 0 = off
 

@@ -4,7 +4,8 @@ Adaptive casting traces every other pixel of every other row first. A 2x2 cell w
 corner rays hit the same plane of the same geometry (same normal and plane offset; in
 practice one triangle or two coplanar ones) takes the ray/plane intersection for its
 other pixels, which is exact for that plane; all pixels of the other cells are traced.
-The one difference from a full trace: a surface smaller than about 2 pixels that
+With `levels` > 1 the same step is applied from a sparser grid (every 4th pixel, ...).
+The one difference from a full trace: a surface smaller than about 2**levels pixels that
 falls entirely between four corner rays on one plane is missed.
 """
 from __future__ import annotations
@@ -45,25 +46,27 @@ def cast_full(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: np.n
 
 def _expand(a: np.ndarray, h: int, w: int) -> np.ndarray:
     """Coarse (ceil(h/2), ceil(w/2), ...) -> (h, w, ...) by 2x2 replication."""
-    return np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)[:h, :w]
+    out = np.repeat(np.repeat(a, 2, axis=0), 2, axis=1)
+    return out if out.shape[:2] == (h, w) else np.ascontiguousarray(out[:h, :w])
 
 
-def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: np.ndarray,
-                  threads: int = 1) -> Hits:
-    """Trace the even-row, even-column pixels, then only the cells that are not one plane (see module doc)."""
-    h, w = dirs.shape[:2]
-    dc = np.ascontiguousarray(dirs[::2, ::2])
-    hc, wc = dc.shape[:2]
-    tc, gc, nc = _cast(rc, origin, dc.reshape(-1, 3), threads)
-    tc, gc, nc = tc.reshape(hc, wc), gc.reshape(hc, wc), nc.reshape(hc, wc, 3)
-    miss = gc == INVALID_ID
+def _plane_offset(t: np.ndarray, g: np.ndarray, n: np.ndarray, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """n . p of each hit point p = origin + t dirs (0 where the ray missed)."""
     with np.errstate(invalid="ignore"):
-        p = origin + np.where(miss, 0.0, tc)[..., None] * dc
-    off = np.einsum("ijk,ijk->ij", nc, p)  # plane offset n . p of each corner hit
+        p = origin + np.where(g == INVALID_ID, 0.0, t)[..., None] * dirs
+    return np.einsum("...k,...k->...", n, p)
+
+
+def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.ndarray, threads: int):
+    """Hits on the full grid `dirs` (H x W x 3) from hits on its even-row, even-column sub-grid."""
+    h, w = dirs.shape[:2]
+    tc, gc, nc = coarse.t, coarse.gid, coarse.normal
+    hc, wc = gc.shape
+    miss = gc == INVALID_ID
 
     def same(a: tuple, b: tuple) -> np.ndarray:
         return (gc[a] == gc[b]) & (miss[a] | ((np.einsum("ijk,ijk->ij", nc[a], nc[b]) > 1.0 - 1e-6)
-                                               & (np.abs(off[a] - off[b]) < 1e-5)))
+                                               & (np.abs(off_c[a] - off_c[b]) < 1e-5)))
 
     c00 = (slice(0, -1), slice(0, -1))
     uniform = same(c00, (slice(0, -1), slice(1, None))) & same(c00, (slice(1, None), slice(0, -1))) \
@@ -75,10 +78,10 @@ def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: 
 
     g = _expand(gc, h, w)
     n = _expand(nc, h, w)
-    offs = _expand(off, h, w)
+    off = _expand(off_c, h, w)
     nd = np.einsum("ijk,ijk->ij", n, dirs)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (offs - n @ origin.astype(np.float32)) / nd
+        t = (off - n @ origin.astype(np.float32)) / nd
     t[g == INVALID_ID] = np.inf
     t[::2, ::2] = tc
     idx = np.flatnonzero(need)
@@ -89,4 +92,24 @@ def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: 
         g.reshape(-1)[idx] = g2
         n.reshape(-1, 3)[idx] = n2
         nd.reshape(-1)[idx] = np.einsum("ij,ij->i", n2, d2)
-    return Hits(t.astype(np.float32, copy=False), g, n, nd)
+        off.reshape(-1)[idx] = _plane_offset(t2, g2, n2, origin, d2)
+    return Hits(t.astype(np.float32, copy=False), g, n, nd), off
+
+
+def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: np.ndarray,
+                  threads: int = 1, levels: int = 1) -> Hits:
+    """Trace a sub-grid of pixels every 2**levels rows and columns, then refine level by level (module doc).
+
+    levels=1: a surface has to be under about 2 pixels to be missed; levels=2: under about 4.
+    """
+    step = 2 ** levels
+    dc = np.ascontiguousarray(dirs[::step, ::step])
+    t, g, n = _cast(rc, origin, dc.reshape(-1, 3), threads)
+    shape = dc.shape[:2]
+    hits = Hits(t.reshape(shape), g.reshape(shape), n.reshape(*shape, 3), None)
+    off = _plane_offset(hits.t, hits.gid, hits.normal, origin, dc)
+    for level in range(levels - 1, -1, -1):
+        s = 2 ** level
+        grid = np.ascontiguousarray(dirs[::s, ::s]) if s > 1 else np.ascontiguousarray(dirs)
+        hits, off = _refine(rc, origin, grid, hits, off, threads)
+    return hits

@@ -15,12 +15,13 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from mvss_geo.errors import ConfigError
 from mvss_geo.frame import InMemorySequence, RGBDFrame
 from mvss_geo.synth.camera import camera_path, intrinsics, random_views
 from mvss_geo.synth.config import SynthConfig
 from mvss_geo.synth.raycast import INVALID_ID, cast_adaptive, cast_full
 from mvss_geo.synth.scene import FLOOR_DEPTH_M, Scene, sample_scene
-from mvss_geo.synth.sensor import colour_noise_bank, sensor_colour, sensor_depth
+from mvss_geo.synth.sensor import noise_bank, sensor_colour, sensor_depth
 from mvss_geo.synth.textures import FLAT, Material, MaterialTable, shade
 
 log = logging.getLogger(__name__)
@@ -48,14 +49,15 @@ class SceneRenderer:
 
     Args:
         threads: ray-casting threads (1 by default: the generator is meant to run one per core).
-        adaptive: trace about a third of the rays (mvss_geo/synth/raycast.py; identical but for
-            surfaces under ~2 px); None: on from 320 pixels wide.
+        ray_levels: adaptive ray casting (mvss_geo/synth/raycast.py): 0 traces every pixel, k >= 1
+            starts from every 2**k-th pixel (identical but for surfaces under ~2**k px).
+            None: 2 from 640 pixels wide, 1 from 320, else 0.
     """
 
     def __init__(self, scene: Scene, config: SynthConfig, width: int = 640, height: int = 480, threads: int = 1,
-                 adaptive: Optional[bool] = None):
+                 ray_levels: Optional[int] = None):
         self.scene, self.config, self.width, self.height, self.threads = scene, config, width, height, threads
-        self.adaptive = width >= 320 if adaptive is None else adaptive
+        self.ray_levels = (2 if width >= 640 else 1 if width >= 320 else 0) if ray_levels is None else ray_levels
         self.K = intrinsics(config, width, height)
         self._rc = o3d.t.geometry.RaycastingScene(nthreads=threads)
         materials: list[Material] = []
@@ -91,13 +93,18 @@ class SceneRenderer:
             self.materials.bake(0, (-sx / 2, sx / 2), (-sy / 2, sy / 2), 0.0, texel)
         if scene.floor.material.kind != FLAT:
             self.materials.bake(1, (-2.5, 2.5), (-2.5, 2.5), -FLOOR_DEPTH_M, 4 * texel)
+        log.debug("scene %d: %d objects, %d meshes, %dx%d, ray levels %d", scene.seed, len(scene.objects),
+                  len(instances) - 1, width, height, self.ray_levels)
         u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
         self._dirs_cam = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
                                    np.ones_like(u)], axis=-1).reshape(-1, 3).astype(np.float32)
         self._dir_norm = np.linalg.norm(self._dirs_cam, axis=1)  # the same after any rotation
-        self._noise_bank = None
-        if config.sensor and config.color_noise > 0:
-            self._noise_bank = colour_noise_bank(config, np.random.default_rng([scene.seed, 4]), width, height)
+        # sensor noise images of the scene; each frame takes random windows of them (see sensor.py)
+        self._colour_bank = self._depth_bank = None
+        if config.sensor:
+            bank_rng = np.random.default_rng([scene.seed, 4])
+            self._colour_bank = np.rint(noise_bank(bank_rng, width, height, 3) * config.color_noise).astype(np.int16)
+            self._depth_bank = noise_bank(bank_rng, width, height)
 
     def render(self, T_world_cam: np.ndarray, rng: Optional[np.random.Generator] = None,
                sensor: Optional[bool] = None) -> Render:
@@ -109,13 +116,15 @@ class SceneRenderer:
         R = np.asarray(T_world_cam[:3, :3], dtype=np.float32)
         origin = np.asarray(T_world_cam[:3, 3], dtype=np.float32)
         dirs = self._dirs_cam @ R.T
-        cast = cast_adaptive if self.adaptive else cast_full
-        hits = cast(self._rc, origin, dirs.reshape(h, w, 3), self.threads)
+        if self.ray_levels > 0:
+            hits = cast_adaptive(self._rc, origin, dirs.reshape(h, w, 3), self.threads, self.ray_levels)
+        else:
+            hits = cast_full(self._rc, origin, dirs.reshape(h, w, 3), self.threads)
         gid = hits.gid.reshape(-1)
         g = np.minimum(gid, len(self.instance_of_geometry) - 1).astype(np.int32)
         missed = gid == INVALID_ID
         depth = np.where(missed, np.float32(0.0), hits.t.reshape(-1))
-        labels = self.instance_of_geometry[g]
+        labels = self.instance_of_geometry.take(g)
         albedo = self.materials.albedo(g, origin, dirs, depth)
         light = self.scene.lighting
         colour, cos_inc = shade(albedo, hits.normal.reshape(-1, 3), hits.n_dot_d.reshape(-1), self._dir_norm,
@@ -127,10 +136,10 @@ class SceneRenderer:
         use_sensor = self.config.sensor if sensor is None else sensor
         if use_sensor:
             if rng is None:
-                raise ValueError("SceneRenderer.render: the sensor model needs an rng")
+                raise ConfigError("SceneRenderer.render: the sensor model needs an rng (e.g. frame_rng(seed, i))")
             lum = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
-            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), lum, self.config, rng)
-            rgb = sensor_colour(rgb, self.config, rng, self._noise_bank)
+            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), lum, self.config, rng, self._depth_bank)
+            rgb = sensor_colour(rgb, self.config, rng, self._colour_bank)
         else:
             depth_s = depth
         return Render(rgb, depth_s, depth, labels.reshape(h, w), np.array(T_world_cam, dtype=np.float64), self.K)

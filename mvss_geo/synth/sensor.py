@@ -1,8 +1,8 @@
 """Kinect-like sensor model applied to clean renders.
 
 Depth: disparity quantisation, Gaussian noise with sigma = base + k z^2, missing depth at
-silhouette edges, at grazing incidence, on very dark surfaces and on random elliptic
-patches. Colour: slight Gaussian blur and per-pixel noise. Sizes given at 640x480 are
+silhouette edges, at grazing incidence, outside the working range, on very dark surfaces
+and on random elliptic patches. Colour: slight Gaussian blur and per-pixel noise. Sizes given at 640x480 are
 scaled with the render width.
 """
 from __future__ import annotations
@@ -27,9 +27,25 @@ def depth_edges(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
     return edge
 
 
+def noise_bank(rng: np.random.Generator, width: int, height: int, channels: int = 0, margin: int = 32) -> np.ndarray:
+    """(H + margin) x (W + margin) [x channels] float32 standard normal noise; frames take random windows."""
+    shape = (height + margin, width + margin) + ((channels,) if channels else ())
+    return rng.standard_normal(shape, dtype=np.float32)
+
+
+def _window(bank: np.ndarray, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    dy = int(rng.integers(bank.shape[0] - h + 1))
+    dx = int(rng.integers(bank.shape[1] - w + 1))
+    return bank[dy:dy + h, dx:dx + w]
+
+
 def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.ndarray,
-                 config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
-    """Noisy H x W float32 depth (0 = missing) from clean depth (0 = no hit)."""
+                 config: SynthConfig, rng: np.random.Generator, bank: np.ndarray | None = None) -> np.ndarray:
+    """Noisy H x W float32 depth (0 = missing) from clean depth (0 = no hit).
+
+    With `bank` (from noise_bank) the Gaussian noise is a random window of it (cheaper than
+    drawing H W normals per frame); without, fresh noise is drawn.
+    """
     h, w = depth_m.shape
     scale = w / 640.0
     valid = depth_m > 0
@@ -40,8 +56,9 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
         disp = np.round(fb / zs / config.disparity_step_px) * config.disparity_step_px
         z = np.where(valid, fb / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
     sigma = config.depth_noise_base_m + config.depth_noise_z2 * z * z
-    z = z + sigma * rng.standard_normal((h, w), dtype=np.float32)
-    drop = ~valid
+    normal = rng.standard_normal((h, w), dtype=np.float32) if bank is None else _window(bank, h, w, rng)
+    z = z + sigma * normal
+    drop = ~valid | (depth_m < config.range_m[0]) | (depth_m > config.range_m[1])
     if config.edge_dropout > 0:
         edge = depth_edges(depth_m, config.edge_threshold_m)
         if scale >= 0.5:
@@ -66,19 +83,12 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
     return np.maximum(z, 0.0).astype(np.float32)
 
 
-def colour_noise_bank(config: SynthConfig, rng: np.random.Generator, width: int, height: int,
-                      margin: int = 32) -> np.ndarray:
-    """(H + margin) x (W + margin) x 3 int16 Gaussian colour noise; frames take random windows of it."""
-    n = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32) * config.color_noise
-    return np.rint(n).astype(np.int16)
-
-
 def sensor_colour(rgb: np.ndarray, config: SynthConfig, rng: np.random.Generator,
                   bank: np.ndarray | None = None) -> np.ndarray:
     """H x W x 3 uint8 clean colour -> uint8 with slight blur and Gaussian noise.
 
-    With `bank` (from colour_noise_bank) the noise is a random window of it (cheaper than
-    drawing 3 H W normals per frame); without, fresh noise is drawn.
+    With `bank` (from noise_bank, as int16 of sigma-scaled noise) the noise is a random window
+    of it (cheaper than drawing 3 H W normals per frame); without, fresh noise is drawn.
     """
     h, w = rgb.shape[:2]
     img = rgb
@@ -89,8 +99,6 @@ def sensor_colour(rgb: np.ndarray, config: SynthConfig, rng: np.random.Generator
         if bank is None:
             noise = np.rint(rng.standard_normal(img.shape, dtype=np.float32) * config.color_noise).astype(np.int16)
         else:
-            dy = int(rng.integers(bank.shape[0] - h + 1))
-            dx = int(rng.integers(bank.shape[1] - w + 1))
-            noise = bank[dy:dy + h, dx:dx + w]
+            noise = _window(bank, h, w, rng)
         img = np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
     return img

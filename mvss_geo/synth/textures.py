@@ -85,7 +85,6 @@ class MaterialTable:
         self.origin = np.array([o for o, _ in frames], dtype=np.float32)
         self.cos = np.array([np.cos(y) for _, y in frames], dtype=np.float32)
         self.sin = np.array([np.sin(y) for _, y in frames], dtype=np.float32)
-        self.kinds_present = sorted(set(int(k) for k in self.kind) - {FLAT})
         #: row -> (x0, y0, 1 / texel size, H x W x 3 image) of surfaces baked by `bake`
         self.baked: dict[int, tuple] = {}
 

@@ -1,0 +1,157 @@
+"""`kiss`: KISS-ICP (point-to-point ICP against a voxel-hash local map) on back-projected depth.
+
+KISS-ICP is made for LiDAR; for a depth camera its ranges, voxel size and
+adaptive-threshold bounds are set here (REFERENCE section 6). Its steps are run
+one by one (predict, register, check, update) so that a failed frame is flagged
+and kept out of the local map instead of corrupting it.
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.geometry import se3_inv
+from odometry.base import PoseSource, RelativePose, Trajectory
+from odometry.prep import PreparedFrame, prepare
+from odometry.registry import register
+from odometry.tracking import LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize
+
+
+def kiss_config(voxel_size: float = 0.05, max_range: float = 4.0, min_range: float = 0.2,
+                initial_threshold: float = 0.1, min_motion_th: float = 0.005, max_points_per_voxel: int = 20,
+                max_num_threads: int = 0):
+    """A KISSConfig for a depth camera (deskew off; voxel size must be set when built in code)."""
+    from kiss_icp.config import KISSConfig
+
+    cfg = KISSConfig()
+    cfg.data.max_range = max_range
+    cfg.data.min_range = min_range
+    cfg.data.deskew = False
+    cfg.mapping.voxel_size = voxel_size
+    cfg.mapping.max_points_per_voxel = max_points_per_voxel
+    cfg.adaptive_threshold.initial_threshold = initial_threshold
+    cfg.adaptive_threshold.min_motion_th = min_motion_th
+    cfg.registration.max_num_threads = max_num_threads
+    return cfg
+
+
+def _fraction(T: np.ndarray, f: float) -> np.ndarray:
+    """A rigid motion scaled by f (rotation vector and translation times f): per-frame share of a multi-frame step."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(Rotation.from_matrix(T[:3, :3]).as_rotvec() * f).as_matrix()
+    out[:3, 3] = T[:3, 3] * f
+    return out
+
+
+@register("kiss")
+class KissOdometry(PoseSource):
+    """KISS-ICP on depth clouds.
+
+    Args:
+        voxel_size: map voxel (m); the registered points are subsampled at 1.5x this.
+        max_range, min_range: depth range used (m).
+        initial_threshold, min_motion_th: KISS adaptive-threshold settings for small motions.
+        pixel_stride: back-project every n-th pixel (KISS voxelises anyway).
+        criteria: LossCriteria (min_valid_fraction, max jump; KISS has no fitness).
+    """
+
+    def __init__(self, voxel_size: float = 0.05, max_range: float = 4.0, min_range: float = 0.2,
+                 initial_threshold: float = 0.1, min_motion_th: float = 0.005, pixel_stride: int = 2,
+                 max_num_threads: int = 0, criteria: Optional[LossCriteria | dict] = None):
+        self.config = kiss_config(voxel_size, max_range, min_range, initial_threshold, min_motion_th,
+                                  max_num_threads=max_num_threads)
+        self.pixel_stride = int(pixel_stride)
+        self.max_range = float(max_range)
+        self.criteria = LossCriteria(**criteria) if isinstance(criteria, dict) else (criteria or LossCriteria())
+
+    def _new(self):
+        from kiss_icp.kiss_icp import KissICP
+
+        return KissICP(self.config)
+
+    def prepare(self, frame: RGBDFrame, index: int = -1) -> PreparedFrame:
+        return prepare(frame, downsample=1, depth_max=self.max_range, index=index)
+
+    def _step(self, kiss, points: np.ndarray, check_gap: int = 1) -> tuple[np.ndarray, str]:
+        """One KISS step; the map is updated only when the result passes the checks.
+
+        Returns the new pose (world <- sensor of this KissICP) and a failure reason ("" if fine).
+        """
+        frame = kiss.preprocessor.preprocess(points, np.zeros(len(points)), kiss.last_delta)
+        source, frame_down = kiss.voxelize(frame)
+        if len(source) < 50:
+            return kiss.last_pose @ kiss.last_delta, f"too few points ({len(source)})"
+        sigma = kiss.adaptive_threshold.get_threshold()
+        guess = kiss.last_pose @ kiss.last_delta
+        if kiss.local_map.empty():
+            new_pose = guess
+        else:
+            new_pose = kiss.registration.align_points_to_map(points=source, voxel_map=kiss.local_map,
+                                                             initial_guess=guess, max_correspondance_distance=3 * sigma,
+                                                             kernel=sigma)
+        step = se3_inv(kiss.last_pose) @ new_pose
+        chk = self.criteria.check(RelativePose(step, True), check_gap)
+        if not chk.valid:
+            return guess, chk.reason
+        kiss.adaptive_threshold.update_model_deviation(se3_inv(guess) @ new_pose)
+        kiss.local_map.update(frame_down, new_pose)
+        kiss.last_delta = step
+        kiss.last_pose = new_pose
+        return new_pose, ""
+
+    def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
+        pa, pb = self.prepare(frame_a), self.prepare(frame_b)
+        for f in (pa, pb):
+            if f.valid_fraction < self.criteria.min_valid_fraction:
+                return invalid(f"no valid depth in frame {f.name} ({f.valid_fraction * 100:.1f} %)")
+        kiss = self._new()
+        self._step(kiss, pa.points(self.pixel_stride))
+        if init_T_b_a is not None:
+            kiss.last_delta = se3_inv(np.asarray(init_T_b_a, dtype=np.float64))
+        pose, reason = self._step(kiss, pb.points(self.pixel_stride))
+        if reason:
+            return invalid(reason)
+        return RelativePose(orthonormalize(se3_inv(pose)), True)
+
+    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+        from tqdm import tqdm
+
+        out = TrajectoryBuilder(sequence)
+        T0 = initial_pose(sequence)
+        ts = np.asarray(sequence.timestamps, dtype=np.float64)
+        kiss = self._new()
+        prev = None
+        last_good = 0
+        for i in tqdm(range(len(sequence)), disable=not progress, desc=self.name, unit="frame"):
+            t0 = time.perf_counter()
+            cur = self.prepare(sequence[i], i)
+            block, warn = input_problems(prev, cur, ts[i - 1] if i else None, ts[i], self.criteria)
+            prev = cur
+            if i == 0 and block:
+                from mvss_geo.errors import TrackingError
+
+                raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
+            gap = max(1, i - last_good)
+            velocity = kiss.last_delta  # per-frame motion of the last good step
+            if block.startswith("repeated"):
+                pose, reason = (kiss.last_pose @ np.linalg.matrix_power(velocity, gap - 1)), block
+            elif block:
+                pose, reason = kiss.last_pose @ np.linalg.matrix_power(velocity, gap), block
+            else:
+                kiss.last_delta = np.linalg.matrix_power(velocity, gap)  # predict over skipped frames
+                pose, reason = self._step(kiss, cur.points(self.pixel_stride), gap)
+                if reason:
+                    kiss.last_delta = velocity
+                else:
+                    if gap > 1:
+                        kiss.last_delta = _fraction(kiss.last_delta, 1.0 / gap)
+                    last_good = i
+            T = orthonormalize(T0 @ pose)
+            msg = "; ".join(r for r in (reason, warn) if r)
+            out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)
+        return out.build()
