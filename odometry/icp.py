@@ -32,9 +32,9 @@ class ICPOdometry(FrameToFrameSource):
     Fitness is Open3D's inlier share of the source cloud at the finest scale.
     """
 
-    def __init__(self, method: str = "point_to_plane", voxel_sizes: Sequence[float] = (0.04, 0.02, 0.01),
-                 iterations: Sequence[int] = (15, 10, 6), local_model: bool = False, local_frames: int = 8,
-                 downsample: int = 1, **kwargs):
+    def __init__(self, method: str = "point_to_plane", voxel_sizes: Sequence[float] = (0.04, 0.02),
+                 iterations: Sequence[int] = (15, 10), local_model: bool = False, local_frames: int = 8,
+                 downsample: int = 2, **kwargs):
         kwargs.setdefault("criteria", {"min_fitness": 0.3})
         super().__init__(downsample=downsample, **kwargs)
         import open3d as o3d
@@ -68,8 +68,10 @@ class ICPOdometry(FrameToFrameSource):
         return np.asarray(T), float(res.fitness), np.asarray(info)
 
     def _clouds(self, f: PreparedFrame):
+        """One cloud per scale, coarse levels made from the finest one."""
         color = self.method == "colored"
-        return [f.cloud(v, with_color=color) for v in self.voxel_sizes]
+        finest = self.voxel_sizes[-1]
+        return [f.cloud(v, with_color=color, source_voxel_m=None if v == finest else finest) for v in self.voxel_sizes]
 
     def _register_pair(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: np.ndarray) -> RelativePose:
         src, tgt = self._clouds(source), self._clouds(target)

@@ -3,6 +3,7 @@ the pixels), depth clipping and cached Open3D conversions."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 import cv2
 import numpy as np
 
@@ -91,25 +92,31 @@ class PreparedFrame:
             self._cache[key] = depth_to_points(self.depth_m, self.K, stride).astype(np.float64)
         return self._cache[key]
 
-    def cloud(self, voxel_m: float, with_color: bool = False):
-        """Voxel-downsampled legacy open3d PointCloud with normals (camera frame)."""
+    def cloud(self, voxel_m: float, with_color: bool = False, source_voxel_m: Optional[float] = None):
+        """Voxel-downsampled legacy open3d PointCloud with normals (camera frame).
+
+        With `source_voxel_m`, it is made from that (finer, cached) cloud instead of
+        all pixels, which is much cheaper for the coarse levels of a pyramid.
+        """
         key = ("cloud", voxel_m, with_color)
         if key not in self._cache:
             import open3d as o3d
 
-            valid = self.depth_m > 0
-            from mvss_geo.geometry import backproject
+            if source_voxel_m is not None:
+                pc = o3d.geometry.PointCloud(self.cloud(source_voxel_m, with_color)).voxel_down_sample(voxel_m)
+            else:
+                valid = self.depth_m > 0
+                from mvss_geo.geometry import backproject
 
-            xyz = backproject(self.depth_m, self.K)[valid].astype(np.float64)
-            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-            if with_color:
-                pc.colors = o3d.utility.Vector3dVector(self.rgb[valid].astype(np.float64) / 255.0)
-            pc = pc.voxel_down_sample(voxel_m)
-            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_m * 2.5, max_nn=30))
+                xyz = backproject(self.depth_m, self.K)[valid].astype(np.float64)
+                pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+                if with_color:
+                    pc.colors = o3d.utility.Vector3dVector(self.rgb[valid].astype(np.float64) / 255.0)
+                pc = pc.voxel_down_sample(voxel_m)
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_m * 2.5, max_nn=20))
             pc.orient_normals_towards_camera_location(np.zeros(3))
             self._cache[key] = pc
         return self._cache[key]
-
 
 def prepare(frame: RGBDFrame, downsample: int = 1, depth_max: float = 3.0, depth_min: float = 0.1,
             index: int = -1) -> PreparedFrame:

@@ -92,7 +92,7 @@ def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys):
 def test_compare_tiny(tmp_path, tiny_ckpt):
     rc = main(["compare", "--out", str(tmp_path), "--adapt-scenes", "1", "--heldout-scenes", "1", "--frames", "8",
                "--render-size", "64", "48", "--poses", "gt", "--default-pose", "gt", "--gap", "3", "--gaps", "3,2",
-               "--no-ablation", "--eval-every", "4", "--max-pairs", "2", "--weights", tiny_ckpt,
+               "--no-ablation", "--ate-poses", "", "--eval-every", "4", "--max-pairs", "2", "--weights", tiny_ckpt,
                "--supervised-weights", tiny_ckpt, "--no-progress"])
     assert rc == 0
     rep = json.loads((tmp_path / "report.json").read_text())

@@ -70,3 +70,12 @@ def test_dense_loss_skips_objects_without_hard_pixels():
     lab = _labels()
     e = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)  # every pixel equals its prototype: no hard anchor
     assert dense_loss(e, e, lab, lab).item() == 0.0
+
+
+def test_dense_loss_shared_and_per_anchor_negatives_agree_on_average():
+    lab = _labels()
+    e_r = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.3, seed=1)
+    e_t = _embed(lab, {0: 0, 1: 2, 2: 1}, noise=0.3, seed=2)
+    shared = [dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(s)).item() for s in range(3)]
+    per = dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(0), per_anchor_negatives=True).item()
+    assert abs(sum(shared) / 3 - per) < 0.1 * per

@@ -75,3 +75,19 @@ def test_cli_trains_and_resumes(tmp_path, monkeypatch, capsys):
     assert main(args + ["--steps", "3", "--resume"]) == 0
     assert load_checkpoint(out)["step"] == 3
     assert "wrote" in capsys.readouterr().out
+
+
+def test_pose_curve_cli_writes_png_and_json(tmp_path, monkeypatch):
+    import json
+
+    import adapt.pose.sequences as sequences
+    from mvss_geo.cli import main
+
+    monkeypatch.setattr(sequences, "open_pose_sequence", lambda spec, max_frames=None: plane_sequence(6))
+    out = tmp_path / "curve.png"
+    assert main(["pose-curve", "fake", "--prefixes", "3,6", "--steps", "2", "--size", "64x48", "--batch-size", "2",
+                 "--max-gap", "2", "--mode", "online", "--out", str(out)]) == 0
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert [p["frames"] for p in res["points"]] == [3, 6] and [p["steps"] for p in res["points"]] == [2, 4]
+    assert res["identity_ate_m"] > 0 and all(p["ate_m"] >= 0 for p in res["points"])
+    assert out.read_bytes()[:4] == b"\x89PNG"

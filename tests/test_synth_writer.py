@@ -97,3 +97,18 @@ def test_cli_synth_and_contact_sheet(tmp_path, capsys):
     assert img.shape == (3 * 48, 3 * 64, 3)  # 3 scenes x 1 frame; RGB | depth | labels
     assert main(["synth", "--out", str(tgt), "--set", "textrues=false"]) == 1
     assert "unknown option" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("level", [0, 1, 6])
+def test_png_levels_are_lossless(tmp_path, level):
+    from mvss_geo.datasets.graspnet_writer import write_frame
+    from mvss_geo.synth import SceneRenderer, camera_path, frame_rng, sample_scene
+
+    r = SceneRenderer(sample_scene(CFG, 2), CFG, *SIZE).render(camera_path(CFG, 2, 1)[0], frame_rng(2, 0))
+    write_frame(tmp_path, 7, r, png_level=level)
+    rgb = cv2.imread(str(tmp_path / "rgb" / "0007.png"), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    depth = cv2.imread(str(tmp_path / "depth" / "0007.png"), cv2.IMREAD_UNCHANGED)
+    labels = cv2.imread(str(tmp_path / "label" / "0007.png"), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(rgb, r.rgb) and np.array_equal(labels, r.labels)
+    assert np.array_equal(depth, np.rint(r.depth_m * 1000).astype(np.uint16))
+    assert not list(tmp_path.rglob("*.tmp"))

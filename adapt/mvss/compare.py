@@ -57,12 +57,13 @@ class CompareConfig:
     supervised_steps: int = 0   # no supervised checkpoint: fine-tune the pretrained one this long on the adapt labels
     adapt: dict = field(default_factory=dict)   # AdaptConfig overrides shared by every MVSS row
     overlays: int = 3
+    ate_poses: tuple[str, ...] = ("rgbd", "icp", "kiss", "model")  # tracked for the ATE table only (no adaptation)
 
     @classmethod
     def full(cls, **kw) -> "CompareConfig":
         """The full form: 8 + 8 scenes of 256 frames at 640x480, every pose source, every gap."""
         base = dict(adapt_scenes=8, heldout_scenes=8, frames=256, render_size=(640, 480), poses=ALL_POSES,
-                    gaps=ALL_GAPS, eval_every=8, eval_max_frames=None)
+                    gaps=ALL_GAPS, eval_every=8, eval_max_frames=None, ate_poses=())
         base.update(kw)
         return cls(**base)
 
@@ -140,7 +141,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
         path = out_dir / "rows" / f"{name}.json"
         if path.is_file():
             row = json.loads(path.read_text())
-            if row.get("compare_config") == cfg.to_dict():
+            if row.get("row_key") == _row_key(cfg):
                 rows.append(row)
                 continue
         if name == "supervised" and not Path(sup).is_file():
@@ -150,15 +151,47 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
             sup = str(finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, out_dir / "supervised_finetuned.pt"))
         row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
                        adapt_seqs, held_seqs, out_dir, progress)
-        row["compare_config"] = cfg.to_dict()
+        row["row_key"] = _row_key(cfg)
         atomic_write_json(path, row)
         rows.append(row)
         if on_row:
             on_row(row)
-    report = {"config": cfg.to_dict(), "render_seconds": render_s, "rows": rows,
+    ate_table = ate_only(cfg, adapt_seqs, out_dir)
+    report = {"config": cfg.to_dict(), "render_seconds": render_s, "rows": rows, "ate_only": ate_table,
               "scenes": {"adapt": [s.name for s in adapt_seqs], "heldout": [s.name for s in held_seqs]}}
     report["targets"] = targets(rows, cfg)
     return report
+
+
+def ate_only(cfg: CompareConfig, sequences, out_dir: Path) -> list[dict]:
+    """ATE (and tracking speed, reliable-frame share) of pose sources on the adapt scenes, without adapting."""
+    from adapt.mvss.poses import TrackedPairPoses
+
+    out = []
+    for name in cfg.ate_poses:
+        try:
+            prov = TrackedPairPoses(name)
+        except ConfigError as exc:
+            log.warning("ATE table: %s", exc)
+            continue
+        t0 = time.perf_counter()
+        for i, s in enumerate(sequences):
+            prov.prepare(i, s, out_dir / "trajectories")
+        secs = time.perf_counter() - t0
+        ms = [float(np.mean(t.ms_per_frame)) for t in prov.trajectories.values() if len(t.ms_per_frame)]
+        out.append({"pose": name, "ate_m": mean_ate(prov.trajectories, sequences),
+                    "reliable_share": float(np.mean([t.valid.mean() for t in prov.trajectories.values()])),
+                    "ms_per_frame": float(np.mean(ms)) if ms else None, "seconds_here": secs})
+        log.info("ATE table: %s %.2f cm", name, 100 * (out[-1]["ate_m"] or float("nan")))
+    return out
+
+
+def _row_key(cfg: CompareConfig) -> dict:
+    """What a finished row depends on: a row stays valid when only the list of rows changes."""
+    d = cfg.to_dict()
+    for k in ("poses", "gaps", "no_dense", "default_pose", "overlays", "ate_poses"):
+        d.pop(k)
+    return d
 
 
 def finetune_supervised(weights: str, sequences, steps: int, out: Path) -> Path:

@@ -34,6 +34,7 @@ class AdaptConfig:
     dense_anchors: int = 256
     dense_negatives: int = 256
     dense_hard_threshold: float = 0.99
+    dense_per_anchor_negatives: bool = False  # True: ReCo's anchors x negatives keys (slower, same expectation)
     intra_alpha: float = 0.02
     intra_pixels: int = 1000
     # --- optimiser

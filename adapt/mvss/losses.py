@@ -16,7 +16,8 @@ object pair (the same k in both views), -1 ignore.
   (cosine similarity to the prototype below 0.99); each anchor is contrasted
   against the prototype and `n_negatives` pixels of other segments (segment
   drawn uniformly among the others, background included, then a pixel within
-  it), cross-entropy with temperature tau. As in ReCo, prototype and negatives
+  it; one set per object shared by its anchors, or one set per anchor as ReCo's
+  code with `per_anchor_negatives`), cross-entropy with temperature tau. As in ReCo, prototype and negatives
   are keys without gradient; the anchors carry it.
 """
 from __future__ import annotations
@@ -85,11 +86,15 @@ def dense_loss(
     n_negatives: int = 256,
     hard_threshold: float = 0.99,
     generator: Optional[torch.Generator] = None,
+    per_anchor_negatives: bool = False,
 ) -> torch.Tensor:
     """L_dense, pixel-to-region contrast over the matched objects (paper eqs. 6-7).
 
     Args as `mvss_loss`, plus the sample sizes, the hard-anchor threshold and a
     torch.Generator for the sampling (reproducible runs).
+    per_anchor_negatives: draw `n_negatives` for every anchor (ReCo's code: anchors x negatives
+        keys, ~25 ms of gathering per object on one core) instead of one set of `n_negatives`
+        shared by the object's anchors (default: the same expected loss, 20x cheaper).
     Returns:
         Scalar loss averaged over the objects that have hard pixels; 0 when none has.
     """
@@ -101,27 +106,34 @@ def dense_loss(
         return zero
     n = int(lab.max().item()) + 1
     with torch.no_grad():
-        protos, counts = segment_means(feats.detach(), lab, n)
+        keys_all = F.normalize(feats.detach(), dim=1)          # P x D, detached keys
+        protos, counts = segment_means(keys_all, lab, n)
         protos = F.normalize(protos, dim=1)
-        sim_to_own = (F.normalize(feats.detach(), dim=1) * protos[lab]).sum(1)
-        members = [torch.nonzero(lab == s).flatten() for s in range(n)]
-    present = [s for s in range(n) if counts[s] > 0]
+        sim_to_own = (keys_all * protos[lab]).sum(1)
+        order = torch.argsort(lab, stable=True)                  # pixels grouped by segment
+        starts = torch.cumsum(counts.long(), 0) - counts.long()
+    present = torch.nonzero(counts > 0).flatten()
     losses = []
-    for obj in [s for s in present if s >= 1]:
-        others = [s for s in present if s != obj]
-        hard = members[obj][sim_to_own[members[obj]] < hard_threshold]
-        if len(hard) == 0 or not others:
+    for obj in present[present >= 1].tolist():
+        others = present[present != obj]
+        members = order[starts[obj]: starts[obj] + int(counts[obj])]
+        hard = members[sim_to_own[members] < hard_threshold]
+        if len(hard) == 0 or len(others) == 0:
             continue
         anchor_idx = hard[torch.randint(len(hard), (n_anchors,), generator=generator)]
         with torch.no_grad():
-            seg_pick = torch.randint(len(others), (n_anchors, n_negatives), generator=generator)
-            neg_idx = torch.empty(n_anchors, n_negatives, dtype=torch.long)
-            for j, s in enumerate(others):
-                sel = seg_pick == j
-                m = members[s]
-                neg_idx[sel] = m[torch.randint(len(m), (int(sel.sum()),), generator=generator)]
-            keys = torch.cat([protos[obj].expand(n_anchors, 1, -1), F.normalize(feats[neg_idx].detach(), dim=2)], 1)
+            # a segment uniformly among the others, then a pixel uniformly within it
+            shape = (n_anchors, n_negatives) if per_anchor_negatives else (n_negatives,)
+            seg = others[torch.randint(len(others), shape, generator=generator)]
+            u = torch.rand(shape, generator=generator)
+            pos = starts[seg] + (u * counts[seg]).long().clamp(max=counts[seg].long() - 1)
+            negatives = keys_all[order[pos]]                        # [A x] N x D
         anchors = F.normalize(feats[anchor_idx], dim=1)
-        logits = torch.einsum("ad,akd->ak", anchors, keys) / tau
+        positive = anchors @ protos[obj]                             # A
+        if per_anchor_negatives:
+            negative = torch.einsum("ad,akd->ak", anchors, negatives)
+        else:
+            negative = anchors @ negatives.t()                       # A x N
+        logits = torch.cat([positive[:, None], negative], 1) / tau
         losses.append(F.cross_entropy(logits, torch.zeros(n_anchors, dtype=torch.long)))
     return torch.stack(losses).mean() if losses else zero

@@ -82,11 +82,13 @@ def plot_f_per_row(rows: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
-def plot_ate(rows: list[dict], path: Path) -> None:
+def plot_ate(rows: list[dict], path: Path, ate_only: list[dict] = ()) -> None:
     plt = _plt()
-    pose_rows = [r for r in rows if r.get("ate_m") is not None and "gap" not in r["name"] and "nodense" not in r["name"]]
+    vals = {r["name"].replace("mvss-", ""): r["ate_m"] for r in rows
+            if r.get("ate_m") is not None and "gap" not in r["name"] and "nodense" not in r["name"]}
+    vals.update({a["pose"]: a["ate_m"] for a in ate_only if a["ate_m"] is not None})
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.bar([r["name"].replace("mvss-", "") for r in pose_rows], [100 * r["ate_m"] for r in pose_rows])
+    ax.bar(list(vals), [100 * v for v in vals.values()])
     ax.set_ylabel("ATE RMSE (cm)")
     ax.set_title("Pose source accuracy on the adapted scenes")
     fig.tight_layout()
@@ -142,7 +144,7 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
     default_pose = report["config"]["default_pose"]
     paths = {"json": str(atomic_write_json(out_dir / "report.json", report))}
     plot_f_per_row(rows, out_dir / "f_per_row.png")
-    plot_ate(rows, out_dir / "ate_per_pose.png")
+    plot_ate(rows, out_dir / "ate_per_pose.png", report.get("ate_only") or [])
     gap_rows = [r for r in rows if r["name"] == f"mvss-{default_pose}" or r["name"].startswith(f"mvss-{default_pose}-gap")]
     plot_gap_sweep(gap_rows, out_dir / "gap_sweep.png")
     cfg = report["config"]
@@ -161,6 +163,13 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         for r in sorted(gap_rows, key=lambda r: r["adapt_config"]["gap"]):
             s = r["heldout_scenes"]
             md.append(f"| {r['adapt_config']['gap']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + " |")
+    if report.get("ate_only"):
+        md += ["", "## Pose sources on the adapted scenes (tracking only)", "",
+               "| pose source | ATE RMSE (cm) | reliable frames | ms / frame |", "|---|---|---|---|"]
+        for a in report["ate_only"]:
+            ate = "n/a" if a["ate_m"] is None else f"{100 * a['ate_m']:.2f}"
+            ms = "" if a["ms_per_frame"] is None else f"{a['ms_per_frame']:.0f}"
+            md.append(f"| {a['pose']} | {ate} | {100 * a['reliable_share']:.0f} % | {ms} |")
     md += ["", "## Targets", ""]
     for split in ("heldout_scenes", "adapted_scenes"):
         tt = t.get(split, {})

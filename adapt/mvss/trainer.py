@@ -207,7 +207,8 @@ class MVSSTrainer:
             terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau))
         if cfg.w_dense > 0:
             terms["dense"] = (cfg.w_dense, dense_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau, cfg.dense_anchors,
-                                                      cfg.dense_negatives, cfg.dense_hard_threshold, gen))
+                                                      cfg.dense_negatives, cfg.dense_hard_threshold, gen,
+                                                      cfg.dense_per_anchor_negatives))
         if pose_l is not None:
             terms["pose"] = (cfg.w_pose, pose_l)
         if not terms:

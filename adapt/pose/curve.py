@@ -1,10 +1,13 @@
 """ATE of the learned pose source as the number of training frames grows (the paper's Fig. 4).
 
-For each prefix length n a fresh network (same seed, same number of steps) is
-trained on frames [0, n) of the sequence, without labels, and the trajectory it
-gives for the evaluation frames is scored by SE(3)-aligned ATE against the
-ground truth. The identity and constant-velocity baselines are scored on the
-same frames.
+Two modes, both without labels (ground truth only scores the result):
+- "fresh": for each prefix length n a new network (same seed, same number of
+  steps) is trained on frames [0, n): the effect of the data alone.
+- "online": one network, as in MVSS where the video is observed once: it trains
+  `steps` steps on frames [0, n_1), then continues `steps` more on [0, n_2), ...
+  (frames seen and steps grow together).
+The trajectory each network gives for the evaluation frames is scored by
+SE(3)-aligned ATE; the identity and constant-velocity baselines on the same frames.
 """
 from __future__ import annotations
 
@@ -55,6 +58,7 @@ def pose_curve(
     cfg: TrainConfig,
     eval_indices: Optional[Sequence[int]] = None,
     progress: bool = False,
+    mode: str = "fresh",
 ) -> dict:
     """Train on growing prefixes and score each network by ATE.
 
@@ -63,6 +67,7 @@ def pose_curve(
         prefixes: numbers of training frames, increasing; each <= len(sequence).
         cfg: training options (cfg.max_frames is replaced by the prefix).
         eval_indices: frames whose trajectory is scored (default: the whole sequence).
+        mode: "fresh" (independent runs of cfg.steps) or "online" (one run, cfg.steps more per prefix).
     Returns:
         {"points": [{"frames", "ate_m", "invalid_frames", "train_s", "final_loss"}], "identity_ate_m",
          "constvel_ate_m", "eval_frames", "config"}
@@ -75,16 +80,24 @@ def pose_curve(
     out = {"eval_frames": len(ev), "config": cfg.to_dict(), "points": [],
            "identity_ate_m": trajectory_ate(ev, IdentityPoseSource().track(ev).T_world_cam),
            "constvel_ate_m": trajectory_ate(ev, ConstantVelocityPoseSource().track(ev).T_world_cam)}
-    for n in prefixes:
+    if mode not in ("fresh", "online"):
+        raise ConfigError(f"pose-curve mode must be 'fresh' or 'online', got {mode!r}")
+    out["mode"] = mode
+    state = None
+    for k, n in enumerate(prefixes):
         c = copy.deepcopy(cfg)
         c.max_frames = n
+        if mode == "online":
+            c.steps = cfg.steps * (k + 1)
         cache = copy.copy(full)
         cache.frames = [full.frames[0][:n]]
         t0 = time.perf_counter()
-        res = train_pose([sequence], c, cache=cache, progress=progress)
+        res = train_pose([sequence], c, cache=cache, progress=progress, init=state)
+        if mode == "online":
+            state = res.state()
         train_s = time.perf_counter() - t0
         traj = SfMPoseSource(net=res.net, size=cfg.size).track(ev)
-        point = {"frames": n, "ate_m": trajectory_ate(ev, traj.T_world_cam),
+        point = {"frames": n, "steps": res.step, "ate_m": trajectory_ate(ev, traj.T_world_cam),
                  "invalid_frames": int((~traj.valid).sum()), "train_s": train_s,
                  "final_loss": res.history[-1]["loss"] if res.history else float("nan")}
         log.info("prefix %d: ATE %.4f m (%d frames flagged), %.0f s", n, point["ate_m"], point["invalid_frames"], train_s)

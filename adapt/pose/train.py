@@ -72,6 +72,12 @@ class TrainResult:
     history: list[dict]
     seconds: float
     median_step_s: float
+    optimizer_state: Optional[dict] = None
+
+    def state(self) -> dict:
+        """In-memory state to continue from (train_pose(init=...))."""
+        return {"model": self.net.state_dict(), "optimizer": self.optimizer_state, "step": self.step,
+                "history": self.history}
 
 
 def steps_per_epoch(n_pairs: int, batch_size: int) -> int:
@@ -104,6 +110,7 @@ def train_pose(
     resume: bool = False,
     progress: bool = False,
     cache: Optional[FrameCache] = None,
+    init: Optional[dict] = None,
 ) -> TrainResult:
     """Train PoseExpNet on `sequences` with L_pose; checkpoints to `out` (atomic) when given.
 
@@ -114,13 +121,19 @@ def train_pose(
         resume: continue from `out` if it exists (options must match, see _RESUME_KEYS).
         progress: tqdm bar.
         cache: prepared frames to reuse (must match sequences, cfg.size and cfg.max_frames).
+        init: continue from an in-memory state {"model", "optimizer", "step"} (TrainResult.state()),
+            e.g. the previous stage of an online run on a longer prefix; not checked against cfg.
     """
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
     net = PoseExpNet(n_refs=1, output_exp=cfg.output_exp, rotation=cfg.rotation)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
     step, history = 0, []
-    if resume and out is not None and Path(out).exists():
+    if init is not None:
+        net.load_state_dict(init["model"])
+        opt.load_state_dict(init["optimizer"])
+        step, history = int(init["step"]), list(init.get("history", []))
+    elif resume and out is not None and Path(out).exists():
         state = load_checkpoint(out)
         _compatible(state.get("config", {}), cfg, out)
         net.load_state_dict(state["model"])
@@ -165,4 +178,5 @@ def train_pose(
         bar.close()
     net.eval()
     return TrainResult(net=net, step=step, history=history, seconds=time.perf_counter() - t_start,
-                       median_step_s=float(np.median(times)) if times else float("nan"))
+                       median_step_s=float(np.median(times)) if times else float("nan"),
+                       optimizer_state=opt.state_dict())

@@ -18,6 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--poses", default=None, help="comma-separated pose sources of the MVSS rows (reduced: gt,posegraph)")
     p.add_argument("--default-pose", default="posegraph", help="pose source of the ablation and gap rows")
     p.add_argument("--gaps", default=None, help="comma-separated gaps of the Table II sweep (reduced: 1,10,16)")
+    p.add_argument("--ate-poses", default=None,
+                   help="comma-separated pose sources tracked on the adapt scenes for the ATE table only "
+                        "(reduced: rgbd,icp,kiss,model)")
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every N-th frame (reduced: 4)")
     p.add_argument("--eval-max-frames", type=int, default=None, help="at most this many evaluated frames per scene")
@@ -47,6 +50,8 @@ def build_config(args: argparse.Namespace):
         kw["render_size"] = tuple(args.render_size)
     if args.poses:
         kw["poses"] = tuple(x.strip() for x in args.poses.split(",") if x.strip())
+    if args.ate_poses is not None:
+        kw["ate_poses"] = tuple(x.strip() for x in args.ate_poses.split(",") if x.strip())
     if args.gaps:
         kw["gaps"] = tuple(int(x) for x in args.gaps.split(","))
     adapt_kw = {}

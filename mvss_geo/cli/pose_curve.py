@@ -10,6 +10,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefixes", default="25,50,100,200", help="comma-separated numbers of training frames")
     p.add_argument("--out", required=True, help="PNG to write; the numbers go to the same name with .json")
     p.add_argument("--steps", type=int, default=500, help="optimiser steps per prefix (the same for all)")
+    p.add_argument("--mode", choices=("fresh", "online"), default="fresh",
+                   help="fresh: a new network per prefix; online: one network continued on each longer prefix")
     p.add_argument("--eval", default=None, metavar="START:END", help="frames to score (default: all)")
     p.add_argument("--size", default="320x240", help="network input WIDTHxHEIGHT")
     p.add_argument("--batch-size", type=int, default=4)
@@ -47,13 +49,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       max_gap=args.max_gap, seed=args.seed,
                       loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask))
-    result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress)
+    result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress, mode=args.mode)
     result["sequence"] = args.sequence
     out = Path(args.out)
     atomic_write_json(out.with_suffix(".json"), result)
-    plot_curve(result, out, title=f"{Path(args.sequence).name}: {result['eval_frames']} frames scored")
+    plot_curve(result, out, title=f"{Path(args.sequence).name}: {result['eval_frames']} frames scored, {args.mode}")
     print(f"pose-curve: identity {result['identity_ate_m'] * 100:.1f} cm, constvel {result['constvel_ate_m'] * 100:.1f} cm")
     for p in result["points"]:
-        print(f"  {p['frames']:5d} frames: ATE {p['ate_m'] * 100:.1f} cm ({p['invalid_frames']} flagged, {p['train_s']:.0f} s)")
+        print(f"  {p['frames']:5d} frames, {p['steps']:5d} steps: ATE {p['ate_m'] * 100:.1f} cm ({p['invalid_frames']} flagged, {p['train_s']:.0f} s)")
     print(f"pose-curve: wrote {out} and {out.with_suffix('.json')}")
     return 0

@@ -12,9 +12,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=256, help="frames per scene")
     p.add_argument("--seed", type=int, default=0, help="dataset seed (scene seeds derive from it)")
     p.add_argument("--out", required=True, help="output root (scenes/scene_XXXX/kinect/...)")
-    p.add_argument("--split", default="all", help="adapt | heldout (target), train (pretrain), or all")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--split", default="all", help="adapt | heldout (target), train (pretrain), or all (--scenes of each)")
+    p.add_argument("--width", type=int, default=640, help="image width (K is scaled from 640x480)")
+    p.add_argument("--height", type=int, default=480, help="image height")
     p.add_argument("--families", help="comma-separated object families (default: the domain's)")
     p.add_argument("--no-textures", action="store_true", help="flat colours on objects")
     p.add_argument("--no-table-texture", action="store_true", help="flat colours on table and floor")
@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth-noise", type=float, help="multiplier of the depth noise sigma (1 = default)")
     p.add_argument("--color-noise", type=float, help="colour noise sigma on 0..255")
     p.add_argument("--png-level", type=int, default=1, choices=range(0, 10), metavar="0-9",
-                   help="zlib level of rgb/depth PNGs (0: stored, fastest, about 3x larger)")
+                   help="zlib level of rgb/depth PNGs (0: stored, fastest, about 2x larger)")
     p.add_argument("--config", help="JSON file of SynthConfig options (applied before the flags)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="any SynthConfig option, e.g. --set texture_prob=0.5 --set 'holes=[0,8]'")

@@ -57,8 +57,12 @@ def _plane_offset(t: np.ndarray, g: np.ndarray, n: np.ndarray, origin: np.ndarra
     return np.einsum("...k,...k->...", n, p)
 
 
-def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.ndarray, threads: int):
-    """Hits on the full grid `dirs` (H x W x 3) from hits on its even-row, even-column sub-grid."""
+def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.ndarray, threads: int,
+            last: bool = False):
+    """Hits on the full grid `dirs` (H x W x 3) from hits on its even-row, even-column sub-grid.
+
+    Returns (hits, plane offsets); the offsets are only computed when not `last`.
+    """
     h, w = dirs.shape[:2]
     tc, gc, nc = coarse.t, coarse.gid, coarse.normal
     hc, wc = gc.shape
@@ -78,11 +82,13 @@ def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.nd
 
     g = _expand(gc, h, w)
     n = _expand(nc, h, w)
-    off = _expand(off_c, h, w)
+    off = None if last else _expand(off_c, h, w)
+    # ray/plane intersection: t = (n . p_corner - n . origin) / (n . d), the numerator per cell
+    num = off_c - nc @ origin.astype(np.float32)
+    num[miss] = np.inf
     nd = np.einsum("ijk,ijk->ij", n, dirs)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (off - n @ origin.astype(np.float32)) / nd
-    t[g == INVALID_ID] = np.inf
+        t = _expand(num, h, w) / nd
     t[::2, ::2] = tc
     idx = np.flatnonzero(need)
     if idx.size:
@@ -92,7 +98,8 @@ def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.nd
         g.reshape(-1)[idx] = g2
         n.reshape(-1, 3)[idx] = n2
         nd.reshape(-1)[idx] = np.einsum("ij,ij->i", n2, d2)
-        off.reshape(-1)[idx] = _plane_offset(t2, g2, n2, origin, d2)
+        if not last:
+            off.reshape(-1)[idx] = _plane_offset(t2, g2, n2, origin, d2)
     return Hits(t.astype(np.float32, copy=False), g, n, nd), off
 
 
@@ -111,5 +118,5 @@ def cast_adaptive(rc: o3d.t.geometry.RaycastingScene, origin: np.ndarray, dirs: 
     for level in range(levels - 1, -1, -1):
         s = 2 ** level
         grid = np.ascontiguousarray(dirs[::s, ::s]) if s > 1 else np.ascontiguousarray(dirs)
-        hits, off = _refine(rc, origin, grid, hits, off, threads)
+        hits, off = _refine(rc, origin, grid, hits, off, threads, last=level == 0)
     return hits

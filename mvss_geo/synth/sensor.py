@@ -49,12 +49,12 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
     h, w = depth_m.shape
     scale = w / 640.0
     valid = depth_m > 0
-    z = depth_m.copy()
+    z = depth_m
     if config.disparity_step_px > 0:
-        fb = config.fx * config.baseline_m  # disparity of the 640-wide sensor, whatever the render size
-        zs = np.where(valid, z, 1.0)
-        disp = np.round(fb / zs / config.disparity_step_px) * config.disparity_step_px
-        z = np.where(valid, fb / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
+        # Kinect-like: disparity d = f b / z in steps of disparity_step_px; f of the 640-wide sensor
+        fb_step = np.float32(config.fx * config.baseline_m / config.disparity_step_px)
+        with np.errstate(divide="ignore"):
+            z = fb_step / np.rint(fb_step / z)  # z = 0 -> inf steps -> 0
     sigma = config.depth_noise_base_m + config.depth_noise_z2 * z * z
     normal = rng.standard_normal((h, w), dtype=np.float32) if bank is None else _window(bank, h, w, rng)
     z = z + sigma * normal
@@ -80,7 +80,8 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
             cv2.ellipse(mask, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
         drop |= mask.astype(bool)
     z[drop] = 0.0
-    return np.maximum(z, 0.0).astype(np.float32)
+    np.maximum(z, 0.0, out=z)
+    return z.astype(np.float32, copy=False)
 
 
 def sensor_colour(rgb: np.ndarray, config: SynthConfig, rng: np.random.Generator,

@@ -2,7 +2,8 @@
 
 Local frame: z up, the object rests on z = 0 and is centred on the z axis. Each builder
 returns parts `(mesh, role)`; all parts of one object share one instance label, the role
-("body", "cap", "handle", "label") picks the material. Sizes are in metres (3-25 cm).
+("body", "cap", "handle", "label" / "label_x" / "label_y": a printed band along local z / x / y)
+picks the material. Sizes are in metres (3-25 cm).
 """
 from __future__ import annotations
 
@@ -41,8 +42,9 @@ def can(rng: np.random.Generator) -> list[Part]:
     """A can with a label band; one in four lies on its side."""
     r, h = _u(rng, 0.025, 0.05), _u(rng, 0.06, 0.16)
     m = _cylinder(r, h, res=28)
-    if rng.random() < 0.25:
+    if rng.random() < 0.25:  # lying: the axis (and the label band) along local y
         m.rotate(_rot_x(np.pi / 2), center=(0, 0, 0)).translate((0.0, h / 2, r))
+        return [(m, "label_y")]
     return [(m, "label")]
 
 
@@ -105,7 +107,7 @@ def book(rng: np.random.Generator) -> list[Part]:
     w, d = _u(rng, 0.1, 0.24), _u(rng, 0.08, 0.18)
     h = _u(rng, 0.005, 0.04)
     cover = G.create_box(w, d, h).translate((-w / 2, -d / 2, 0.0))
-    return [(cover, "label")]
+    return [(cover, "label_x")]  # a printed band across the cover
 
 
 def _rot_x(a: float) -> np.ndarray:

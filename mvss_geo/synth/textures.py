@@ -45,18 +45,20 @@ def value_noise(p: np.ndarray) -> np.ndarray:
     fl = np.floor(p)
     f = (p - fl).astype(np.float32)
     f = f * f * (3.0 - 2.0 * f)
-    i = fl.astype(np.int64) & 31
+    i = fl.astype(np.int32) & 31
     i1 = (i + 1) & 31
+    xs = (i[:, 0] * 1024, i1[:, 0] * 1024)
+    ys = (i[:, 1] * 32, i1[:, 1] * 32)
+    zs = (i[:, 2], i1[:, 2])
+    wx = (1.0 - f[:, 0], f[:, 0])
+    wy = (1.0 - f[:, 1], f[:, 1])
+    wz = (1.0 - f[:, 2], f[:, 2])
     out = np.zeros(len(p), dtype=np.float32)
-    for dx in (0, 1):
-        ix = (i1[:, 0] if dx else i[:, 0]) * 1024
-        wx = f[:, 0] if dx else 1.0 - f[:, 0]
-        for dy in (0, 1):
-            iy = ix + (i1[:, 1] if dy else i[:, 1]) * 32
-            wy = wx * (f[:, 1] if dy else 1.0 - f[:, 1])
-            for dz in (0, 1):
-                iz = iy + (i1[:, 2] if dz else i[:, 2])
-                out += wy * (f[:, 2] if dz else 1.0 - f[:, 2]) * lat[iz]
+    for a in (0, 1):
+        for b in (0, 1):
+            xy = xs[a] + ys[b]
+            wxy = wx[a] * wy[b]
+            out += wxy * (wz[0] * lat.take(xy + zs[0]) + wz[1] * lat.take(xy + zs[1]))
     return out
 
 
@@ -109,10 +111,11 @@ class MaterialTable:
         elif k == LABEL:  # a band of colour c2 along `axis` with lines of "print" in c3
             a = np.einsum("ij,ij->i", loc, self.axis.take(gi, axis=0))
             band = self.band.take(gi, axis=0)
-            w = ((a >= band[:, 0]) & (a <= band[:, 1])).astype(np.float32)
-            lines = (a * inv_scale * 3.0) % 1.0 < 0.4
-            words = value_noise(s * 4.0) > 0.55
-            c3_mask = (w > 0) & lines & words
+            in_band = (a >= band[:, 0]) & (a <= band[:, 1])
+            w = in_band.astype(np.float32)
+            c3_mask = in_band & ((a * inv_scale * 3.0) % 1.0 < 0.4)  # lines of print ...
+            lines = np.flatnonzero(c3_mask)
+            c3_mask[lines] = value_noise(s.take(lines, axis=0) * 4.0) > 0.55  # ... broken into words
         else:
             return self.c1.take(gi, axis=0)
         c1 = self.c1.take(gi, axis=0)
