@@ -23,6 +23,20 @@ def _timed(fn):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
+def reference_kernel_ms(repeats: int = 20) -> float:
+    """CPU ms of a fixed numpy workload (40 float32 passes over 640x480): compares machines and loads."""
+    a = np.random.default_rng(0).random(640 * 480, dtype=np.float32)
+    b = np.empty_like(a)
+    times = []
+    for _ in range(repeats):
+        c = time.process_time()
+        for _ in range(20):
+            np.multiply(a, 1.0001, out=b)
+            np.add(b, a, out=b)
+        times.append(time.process_time() - c)
+    return statistics.median(times) * 1e3
+
+
 def bench(domain: str, frames: int, width: int, height: int, png_level: int, seed: int) -> dict:
     from mvss_geo.datasets.graspnet_writer import write_frame
     from mvss_geo.synth import SceneRenderer, SynthConfig, camera_path, frame_rng, sample_scene
@@ -85,7 +99,7 @@ def main() -> None:
     domains = ["target", "pretrain"] if args.domain == "both" else [args.domain]
     print(f"{args.width}x{args.height}, {args.frames} frames, PNG level {args.png_level}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, {os.cpu_count()} CPUs, "
-          f"load average {load0:.1f} at start")
+          f"load average {load0:.1f} at start; reference kernel {reference_kernel_ms():.2f} ms cpu")
     print(f"{'domain':9s} {'init s':>7s} {'render ms (cpu)':>16s} {'render+write ms (cpu)':>22s} "
           f"{'fps wall (cpu)':>15s} {'MB/frame':>9s}")
     for d in domains:

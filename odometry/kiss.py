@@ -17,7 +17,8 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.prep import PreparedFrame, prepare
 from odometry.registry import register
-from odometry.tracking import LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize
+from odometry.tracking import (LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize,
+                               projective_fitness)
 
 
 def kiss_config(voxel_size: float = 0.05, max_range: float = 4.0, min_range: float = 0.2,
@@ -69,6 +70,9 @@ class KissOdometry(PoseSource):
         self.max_range = float(max_range)
         self.criteria = LossCriteria(**criteria) if isinstance(criteria, dict) else (criteria or LossCriteria())
 
+    # Fitness here is projective (share of registered points that agree with the last
+    # good frame's depth within 3 cm), see odometry.tracking.projective_fitness.
+
     def _new(self):
         from kiss_icp.kiss_icp import KissICP
 
@@ -77,8 +81,12 @@ class KissOdometry(PoseSource):
     def prepare(self, frame: RGBDFrame, index: int = -1) -> PreparedFrame:
         return prepare(frame, downsample=1, depth_max=self.max_range, index=index)
 
-    def _step(self, kiss, points: np.ndarray, check_gap: int = 1) -> tuple[np.ndarray, str]:
+    def _step(self, kiss, points: np.ndarray, check_gap: int = 1, reference: Optional[tuple] = None
+              ) -> tuple[np.ndarray, str]:
         """One KISS step; the map is updated only when the result passes the checks.
+
+        `reference` = (PreparedFrame, its pose in this KissICP's world): the result's
+        projective fitness against it must reach `criteria.min_fitness` (KISS has none).
 
         Returns the new pose (world <- sensor of this KissICP) and a failure reason ("" if fine).
         """
@@ -95,7 +103,11 @@ class KissOdometry(PoseSource):
                                                              initial_guess=guess, max_correspondance_distance=3 * sigma,
                                                              kernel=sigma)
         step = se3_inv(kiss.last_pose) @ new_pose
-        chk = self.criteria.check(RelativePose(step, True), check_gap)
+        fitness = float("nan")
+        if reference is not None:
+            ref, T_w_ref = reference
+            fitness = projective_fitness(source, se3_inv(T_w_ref) @ new_pose, ref)
+        chk = self.criteria.check(RelativePose(step, True, fitness), check_gap)
         if not chk.valid:
             return guess, chk.reason
         kiss.adaptive_threshold.update_model_deviation(se3_inv(guess) @ new_pose)
@@ -113,7 +125,7 @@ class KissOdometry(PoseSource):
         self._step(kiss, pa.points(self.pixel_stride))
         if init_T_b_a is not None:
             kiss.last_delta = se3_inv(np.asarray(init_T_b_a, dtype=np.float64))
-        pose, reason = self._step(kiss, pb.points(self.pixel_stride))
+        pose, reason = self._step(kiss, pb.points(self.pixel_stride), reference=(pa, np.eye(4)))
         if reason:
             return invalid(reason)
         return RelativePose(orthonormalize(se3_inv(pose)), True)
@@ -127,6 +139,7 @@ class KissOdometry(PoseSource):
         kiss = self._new()
         prev = None
         last_good = 0
+        good = None
         for i in tqdm(range(len(sequence)), disable=not progress, desc=self.name, unit="frame"):
             t0 = time.perf_counter()
             cur = self.prepare(sequence[i], i)
@@ -136,6 +149,8 @@ class KissOdometry(PoseSource):
                 from mvss_geo.errors import TrackingError
 
                 raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
+            if i == 0:
+                good = (cur, np.eye(4))
             gap = max(1, i - last_good)
             velocity = kiss.last_delta  # per-frame motion of the last good step
             if block.startswith("repeated"):
@@ -144,13 +159,14 @@ class KissOdometry(PoseSource):
                 pose, reason = kiss.last_pose @ np.linalg.matrix_power(velocity, gap), block
             else:
                 kiss.last_delta = np.linalg.matrix_power(velocity, gap)  # predict over skipped frames
-                pose, reason = self._step(kiss, cur.points(self.pixel_stride), gap)
+                pose, reason = self._step(kiss, cur.points(self.pixel_stride), gap, reference=good)
                 if reason:
                     kiss.last_delta = velocity
                 else:
                     if gap > 1:
                         kiss.last_delta = _fraction(kiss.last_delta, 1.0 / gap)
                     last_good = i
+                    good = (cur, pose)
             T = orthonormalize(T0 @ pose)
             msg = "; ".join(r for r in (reason, warn) if r)
             out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)

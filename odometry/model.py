@@ -87,6 +87,19 @@ class ModelTracking(PoseSource):
 
     # ------------------------------------------------------------ API
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
+        with self._quiet():
+            return self._estimate(frame_a, frame_b, init_T_b_a)
+
+    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+        with self._quiet():
+            return self._track(sequence, progress)
+
+    def _quiet(self):
+        """Open3D's hash-map reallocation notices are not warnings for the user."""
+        u = self._o3d.utility
+        return u.VerbosityContextManager(u.VerbosityLevel.Error)
+
+    def _estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
         pa = prepare(frame_a, self.downsample, self.depth_max)
         pb = prepare(frame_b, self.downsample, self.depth_max)
         for f in (pa, pb):
@@ -107,7 +120,7 @@ class ModelTracking(PoseSource):
             rel.T_b_a = orthonormalize(np.asarray(init_T_b_a) @ rel.T_b_a)
         return rel
 
-    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+    def _track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         from tqdm import tqdm
 
         o3c = self._o3d.core

@@ -72,6 +72,26 @@ class LossCriteria:
         return rel
 
 
+def projective_fitness(points_src: np.ndarray, T_tgt_src: np.ndarray, target: PreparedFrame,
+                       max_diff_m: float = 0.03) -> float:
+    """Share of source points that land inside the target image on a valid depth within
+    `max_diff_m` of it (projective association): a fitness for backends that have none."""
+    if len(points_src) == 0:
+        return 0.0
+    p = points_src @ T_tgt_src[:3, :3].T + T_tgt_src[:3, 3]
+    z = p[:, 2]
+    K = target.K
+    h, w = target.depth_m.shape
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(K[0, 0] * p[:, 0] / z + K[0, 2])
+        v = np.round(K[1, 1] * p[:, 1] / z + K[1, 2])
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.zeros(len(p))
+    d[inside] = target.depth_m[v[inside].astype(int), u[inside].astype(int)]
+    ok = inside & (d > 0) & (np.abs(d - z) < max_diff_m)
+    return float(np.count_nonzero(ok)) / len(p)
+
+
 class TrajectoryBuilder:
     """Collects per-frame poses, flags, reasons and timings into a Trajectory."""
 

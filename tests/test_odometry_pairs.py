@@ -8,7 +8,7 @@ from mvss_geo.geometry import pose_difference
 from odometry.registry import create
 from odometry_helpers import gt_relative, small_frame
 
-A, B = 10, 0  # about 1 cm and 0.7 deg apart in the ground truth
+A, B = 40, 30  # 4.7 cm apart in the ground truth
 
 
 @pytest.fixture(scope="module")
@@ -42,9 +42,9 @@ def test_backend_recovers_known_motion(pair, case):
     assert rel.valid, rel.reason
     dt, dr = pose_difference(T_true, rel.T_b_a)
     motion = np.linalg.norm(T_true[:3, 3])
-    assert motion > 0.008  # the test is about a real motion
-    # GT (KinectFusion) is itself good to a few mm; the motion is ~1 cm
-    assert dt < 0.006, f"{case}: {dt * 1000:.1f} mm off (motion {motion * 1000:.1f} mm)"
+    assert motion > 0.04  # the identity would be 4.7 cm off
+    # The GT (KinectFusion) is itself good to several mm on short pairs.
+    assert dt < 0.016, f"{case}: {dt * 1000:.1f} mm off (motion {motion * 1000:.1f} mm)"
     assert np.degrees(dr) < 0.6, f"{case}: {np.degrees(dr):.2f} deg off"
 
 
