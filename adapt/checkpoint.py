@@ -115,3 +115,16 @@ def load_segmenter(path: Union[str, Path, None] = None, **cluster_overrides) -> 
     clustering = dict(seg.get("clustering") or {})
     clustering.update(cluster_overrides)
     return Segmenter(network, tuple(seg.get("size", DEFAULT_SIZE)), clustering)
+
+
+def set_checkpoint_clustering(path: Union[str, Path], clustering: ClusterOptions | dict, note: Optional[dict] = None) -> Path:
+    """Replace the inference clustering options stored in a checkpoint (weights and training state kept)."""
+    ckpt = read_checkpoint(path)
+    if isinstance(clustering, ClusterOptions):
+        clustering = clustering.to_dict()
+    ckpt["segmenter"]["clustering"] = ClusterOptions.from_dict(clustering).to_dict()
+    if note:
+        ckpt.setdefault("meta", {}).update(note)
+    buf = io.BytesIO()
+    torch.save(ckpt, buf)
+    return atomic_write_bytes(path, buf.getvalue())

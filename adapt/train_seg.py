@@ -269,6 +269,8 @@ def train_segmentation(
         start, losses, skipped = int(tr["step"]), list(tr.get("losses", [])), int(tr.get("skipped", 0))
         if "rng" in tr:
             torch.set_rng_state(tr["rng"])
+        if clustering is None:
+            clustering = ckpt["segmenter"]["clustering"]
         log.info("resuming %s at step %d of %d", out, start, cfg.steps)
 
     def save(step: int) -> None:
@@ -378,3 +380,37 @@ def dataset_samples(root: Union[str, Path], split: str, size: tuple[int, int] = 
     from mvss_geo.seg_eval import iter_frames, split_sequences
 
     return SegSamples.from_frames(iter_frames(split_sequences(root, split), every, max_frames), size)
+
+
+#: clustering options tried by `tune_clustering` (UCN's kappa 20 / merge 0.04 first: it wins ties)
+TUNE_GRID = [{"kappa": k, "merge_dist": m} for k in (20.0, 15.0, 10.0) for m in (0.04, 0.1)]
+
+
+def tune_clustering(segmenter, frames: Iterable[RGBDFrame], grid: Optional[list[dict]] = None) -> tuple[dict, list]:
+    """Pick the mean-shift options with the best mean Overlap F on labelled validation frames.
+
+    Use frames of the network's *training* domain (pretrain views for the pretrained
+    network, adaptation scenes for the supervised one), never the evaluation split.
+    Returns (best options dict, [(options, overlap F, boundary F)] for the whole grid).
+    """
+    from adapt.clustering import mean_shift_cluster
+    from adapt.preprocess import frames_to_batch
+    from mvss_geo.metrics import segmentation_prf
+
+    grid = grid or TUNE_GRID
+    cached = []
+    for f in frames:
+        b = frames_to_batch([f], segmenter.size)
+        cached.append((f, segmenter.embed_tensors(b["rgb"], b["xyz"])[0], b["valid"][0]))
+    if not cached:
+        raise DataError("tune_clustering: no validation frames")
+    table = []
+    for opts in grid:
+        full = {**segmenter.clustering.to_dict(), **opts}
+        scores = [segmentation_prf(f.labels, resize_nearest(mean_shift_cluster(e, v, **full).numpy().astype(np.int32),
+                                                             (f.width, f.height))) for f, e, v in cached]
+        table.append((full, float(np.mean([s.overlap_f for s in scores])),
+                      float(np.mean([s.boundary_f for s in scores]))))
+        log.info("clustering %s: Overlap F %.3f, Boundary F %.3f", opts, table[-1][1], table[-1][2])
+    best = max(range(len(table)), key=lambda i: (table[i][1], -i))
+    return table[best][0], table

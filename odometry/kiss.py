@@ -130,16 +130,18 @@ class KissOdometry(PoseSource):
             return invalid(reason)
         return RelativePose(orthonormalize(se3_inv(pose)), True)
 
+    def tracker(self) -> "KissTracker":
+        """A stateful frame-by-frame tracker (used by `track` and by `posegraph`'s anchor)."""
+        return KissTracker(self)
+
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         from tqdm import tqdm
 
         out = TrajectoryBuilder(sequence)
         T0 = initial_pose(sequence)
         ts = np.asarray(sequence.timestamps, dtype=np.float64)
-        kiss = self._new()
+        tr = self.tracker()
         prev = None
-        last_good = 0
-        good = None
         for i in tqdm(range(len(sequence)), disable=not progress, desc=self.name, unit="frame"):
             t0 = time.perf_counter()
             cur = self.prepare(sequence[i], i)
@@ -149,25 +151,46 @@ class KissOdometry(PoseSource):
                 from mvss_geo.errors import TrackingError
 
                 raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
-            if i == 0:
-                good = (cur, np.eye(4))
-            gap = max(1, i - last_good)
-            velocity = kiss.last_delta  # per-frame motion of the last good step
-            if block.startswith("repeated"):
-                pose, reason = (kiss.last_pose @ np.linalg.matrix_power(velocity, gap - 1)), block
-            elif block:
-                pose, reason = kiss.last_pose @ np.linalg.matrix_power(velocity, gap), block
-            else:
-                kiss.last_delta = np.linalg.matrix_power(velocity, gap)  # predict over skipped frames
-                pose, reason = self._step(kiss, cur.points(self.pixel_stride), gap, reference=good)
-                if reason:
-                    kiss.last_delta = velocity
-                else:
-                    if gap > 1:
-                        kiss.last_delta = _fraction(kiss.last_delta, 1.0 / gap)
-                    last_good = i
-                    good = (cur, pose)
+            pose, reason = tr.step(cur, block)
             T = orthonormalize(T0 @ pose)
             msg = "; ".join(r for r in (reason, warn) if r)
             out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)
         return out.build()
+
+
+class KissTracker:
+    """KISS-ICP state over one sequence: `step(frame, block)` -> (pose in the first frame's
+    coordinates, failure reason). `block` is an input problem found by the caller
+    ("" for none); such frames get the constant-velocity prediction."""
+
+    def __init__(self, source: KissOdometry):
+        self.source = source
+        self.kiss = source._new()
+        self.index = -1
+        self.last_good = 0
+        self.good = None
+
+    def step(self, cur: PreparedFrame, block: str = "") -> tuple[np.ndarray, str]:
+        kiss = self.kiss
+        self.index += 1
+        i = self.index
+        if i == 0:
+            self.good = (cur, np.eye(4))
+            pose, reason = self.source._step(kiss, cur.points(self.source.pixel_stride))
+            return pose, block
+        gap = max(1, i - self.last_good)
+        velocity = kiss.last_delta  # per-frame motion of the last good step
+        if block.startswith("repeated"):
+            return kiss.last_pose @ np.linalg.matrix_power(velocity, gap - 1), block
+        if block:
+            return kiss.last_pose @ np.linalg.matrix_power(velocity, gap), block
+        kiss.last_delta = np.linalg.matrix_power(velocity, gap)  # predict over skipped frames
+        pose, reason = self.source._step(kiss, cur.points(self.source.pixel_stride), gap, reference=self.good)
+        if reason:
+            kiss.last_delta = velocity
+        else:
+            if gap > 1:
+                kiss.last_delta = _fraction(kiss.last_delta, 1.0 / gap)
+            self.last_good = i
+            self.good = (cur, pose)
+        return pose, reason

@@ -40,7 +40,9 @@ class PoseGraph(PoseSource):
     Args:
         frontend: name of a FrameToFrameSource backend ("rgbd", "icp").
         frontend_options: its options (default for rgbd: downsample=2, i.e. 320x240 for VGA input).
-        keyframe_every: a keyframe every k frames (edge k-1 frames long between keyframes).
+        keyframe_every: a keyframe every k frames.
+        keyframe_window: a new keyframe is registered against this many previous keyframes
+            (edges k, 2k, ... frames long: they bound the drift of the consecutive chain).
         frame_to_keyframe: also register every frame against the current keyframe (twice the cost).
         loop_closure: look for loop edges against older keyframes.
         loop_radius_m / loop_angle_rad: candidate search radius in the current estimate.
@@ -49,12 +51,19 @@ class PoseGraph(PoseSource):
         sigma_t_m: translation sigma an edge's information is normalised to (per edge).
         huber_k / cauchy_k: robust kernel widths (whitened units).
         final_lm: run a final Levenberg-Marquardt over the whole graph.
+        anchor: optional second, drift-poor tracker run on every frame ("kiss": KISS-ICP with
+            its local map); its relative pose between consecutive keyframes is added as an
+            edge with sigmas anchor_sigma_t_m / anchor_sigma_r_rad (Huber).
+        anchor_options: options of the anchor backend (default for kiss: pixel_stride=1, on
+            the front end's working resolution).
     """
 
     def __init__(self, frontend: str = "rgbd", frontend_options: Optional[dict] = None, keyframe_every: int = 5,
-                 frame_to_keyframe: bool = False, loop_closure: bool = True, loop_radius_m: float = 0.3,
+                 keyframe_window: int = 1, frame_to_keyframe: bool = False, loop_closure: bool = True, loop_radius_m: float = 0.3,
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
-                 sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True):
+                 sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
+                 anchor: Optional[str] = None, anchor_options: Optional[dict] = None, anchor_sigma_t_m: float = 0.003,
+                 anchor_sigma_r_rad: float = 0.002):
         if frontend == "posegraph":
             raise ConfigError("posegraph: the front end cannot be posegraph itself")
         opts = dict(DEFAULT_FRONTEND if frontend_options is None and frontend == "rgbd" else (frontend_options or {}))
@@ -64,6 +73,7 @@ class PoseGraph(PoseSource):
         if keyframe_every < 2:
             raise ConfigError(f"posegraph: keyframe_every must be >= 2, got {keyframe_every}")
         self.keyframe_every = int(keyframe_every)
+        self.keyframe_window = max(1, int(keyframe_window))
         self.frame_to_keyframe = bool(frame_to_keyframe)
         self.loop_closure = bool(loop_closure)
         self.loop_radius_m = float(loop_radius_m)
@@ -74,6 +84,12 @@ class PoseGraph(PoseSource):
         self.huber_k = float(huber_k)
         self.cauchy_k = float(cauchy_k)
         self.final_lm = bool(final_lm)
+        if anchor not in (None, "", "kiss"):
+            raise ConfigError(f"posegraph: anchor must be 'kiss' or None, got {anchor!r}")
+        self.anchor = anchor or None
+        self.anchor_options = dict({"pixel_stride": 1} if anchor_options is None else anchor_options)
+        self.anchor_sigma_t_m = float(anchor_sigma_t_m)
+        self.anchor_sigma_r_rad = float(anchor_sigma_r_rad)
         #: edges of the last `track` call: (a, b, kind) with kind in {"seq", "key", "loop", "weak"}
         self.edges: list[tuple[int, int, str]] = []
 
@@ -128,6 +144,11 @@ class PoseGraph(PoseSource):
         last_idx, last_frame = None, None
         prev_frame = None
         velocity = np.eye(4)
+        anchor = create(self.anchor, **self.anchor_options).tracker() if self.anchor else None
+        anchor_pose: dict[int, np.ndarray] = {}
+        anchor_noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(self.huber_k),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([self.anchor_sigma_r_rad] * 3 + [self.anchor_sigma_t_m] * 3)))
 
         def add(graph_new, a: int, b: int, T_b_a: np.ndarray, noise, kind: str) -> None:
             f = gtsam.BetweenFactorPose3(X(a), X(b), gtsam.Pose3(se3_inv(T_b_a)), noise)
@@ -140,6 +161,10 @@ class PoseGraph(PoseSource):
             cur = fe.prepare(sequence[i], i)
             block, warn = input_problems(prev_frame, cur, timestamps[i - 1] if i else None, timestamps[i], crit)
             prev_frame = cur
+            if anchor is not None:
+                pa, why = anchor.step(cur, block)
+                if not why:
+                    anchor_pose[i] = pa
             new = gtsam.NonlinearFactorGraph()
             values = gtsam.Values()
             if i == 0:
@@ -187,10 +212,15 @@ class PoseGraph(PoseSource):
                 good_idx, good_frame = i, cur
                 kf = keyframes[-1]
                 is_kf = i - kf >= self.keyframe_every
-                if (is_kf or self.frame_to_keyframe) and kf != i - 1 and kf in kept:
-                    rk = fe.register(cur, kept[kf], se3_inv(est[kf]) @ T_cur, gap=i - kf)
+                targets = keyframes[-self.keyframe_window:] if is_kf else ([kf] if self.frame_to_keyframe else [])
+                for k in targets:
+                    if k == i - 1 or k not in kept:
+                        continue
+                    rk = fe.register(cur, kept[k], se3_inv(est[k]) @ T_cur, gap=i - k)
                     if rk.valid:
-                        add(new, i, kf, rk.T_b_a, self._noise(rk, "huber"), "key")
+                        add(new, i, k, rk.T_b_a, self._noise(rk, "huber"), "key")
+                if is_kf and kf in anchor_pose and i in anchor_pose:
+                    add(new, i, kf, se3_inv(anchor_pose[kf]) @ anchor_pose[i], anchor_noise, "anchor")
                 if is_kf:
                     if self.loop_closure:
                         self._loops(i, cur, T_cur, keyframes, kept, est, new, add)
@@ -200,7 +230,7 @@ class PoseGraph(PoseSource):
             est.append(T_cur)
             isam.update(new, values)
             res = isam.calculateEstimate()
-            if any(k in ("key", "loop") for (_, _, k) in self.edges[n_edges:]):
+            if any(k in ("key", "loop", "anchor") for (_, _, k) in self.edges[n_edges:]):
                 est = [res.atPose3(X(j)).matrix() for j in range(i + 1)]
             else:
                 est[-1] = res.atPose3(X(i)).matrix()

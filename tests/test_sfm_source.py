@@ -47,7 +47,7 @@ def test_forward_backward_flags_an_inconsistent_pair():
 
 def test_track_chains_and_flags_rather_than_hides():
     seq = plane_sequence(5)
-    traj = SfMPoseSource(net=ConstantPoseNet([0.1, 0, 0, 0, 0, 0]), size=(64, 48), batch_size=2).track(seq)
+    traj = SfMPoseSource(net=ConstantPoseNet([0.1, 0, 0, 0, 0, 0]), size=(64, 48), batch_size=2, keyframe_stride=1).track(seq)
     assert len(traj) == 5 and traj.valid[0] and not traj.valid[1:].any()
     assert all("forward-backward" in r for r in traj.reasons[1:])
     np.testing.assert_allclose(traj.T_world_cam[0], seq.gt_poses[0])
@@ -72,3 +72,14 @@ def test_odometry_import_stays_torch_free():
             "assert 'sfm' in names; bad = [m for m in ('torch', 'adapt.pose.source') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_keyframe_tracking_registers_to_keyframes():
+    seq = plane_sequence(7)
+    src = SfMPoseSource(net=ConstantPoseNet([0.1, 0, 0, 0, 0, 0]), size=(64, 48), batch_size=4, keyframe_stride=3)
+    traj = src.track(seq)
+    # frames 1-3 hang off keyframe 0, 4-6 off keyframe 3: each is 0.1 m from its keyframe, keyframes chain
+    x = traj.T_world_cam[:, 0, 3] - traj.T_world_cam[0, 0, 3]
+    np.testing.assert_allclose(x, [0, -0.1, -0.1, -0.1, -0.2, -0.2, -0.2], atol=1e-6)
+    with pytest.raises(ConfigError):
+        SfMPoseSource(net=ConstantPoseNet([0] * 6), keyframe_stride=0)

@@ -141,7 +141,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
         path = out_dir / "rows" / f"{name}.json"
         if path.is_file():
             row = json.loads(path.read_text())
-            if row.get("row_key") == _row_key(cfg):
+            if row.get("row_key") == _row_key(cfg, name):
                 rows.append(row)
                 continue
         if name == "supervised" and not Path(sup).is_file():
@@ -151,7 +151,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
             sup = str(finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, out_dir / "supervised_finetuned.pt"))
         row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
                        adapt_seqs, held_seqs, out_dir, progress)
-        row["row_key"] = _row_key(cfg)
+        row["row_key"] = _row_key(cfg, name)
         atomic_write_json(path, row)
         rows.append(row)
         if on_row:
@@ -186,11 +186,15 @@ def ate_only(cfg: CompareConfig, sequences, out_dir: Path) -> list[dict]:
     return out
 
 
-def _row_key(cfg: CompareConfig) -> dict:
-    """What a finished row depends on: a row stays valid when only the list of rows changes."""
+def _row_key(cfg: CompareConfig, name: str) -> dict:
+    """What a finished row depends on: a row stays valid when only the list of rows changes
+    (and only the supervised row depends on the supervised checkpoint)."""
     d = cfg.to_dict()
     for k in ("poses", "gaps", "no_dense", "default_pose", "overlays", "ate_poses"):
         d.pop(k)
+    if name != "supervised":
+        d.pop("supervised_weights")
+        d.pop("supervised_steps")
     return d
 
 

@@ -38,7 +38,7 @@ class AdaptConfig:
     intra_alpha: float = 0.02
     intra_pixels: int = 1000
     # --- optimiser
-    lr: float = 1e-4                   # ours (the paper's 1e-5 is for ResNet-34 UCN); see docs/adaptation.md
+    lr: float = 1e-5                   # measured best of 1e-5..1e-3 for the small network; docs/adaptation.md
     betas: tuple[float, float] = (0.9, 0.999)
     weight_decay: float = 0.0
     pose_lr: Optional[float] = None    # sfm: learning rate of the pose network (None: lr)

@@ -37,6 +37,9 @@ class SfMPoseSource(PoseSource):
         threads: torch CPU threads (None: leave torch's setting).
         refine_steps: test-time photometric refinement iterations per pair (0: the network alone).
         refine_lr: Adam step of that refinement (metres / radians).
+        keyframe_stride: in `track`, register each frame to the last keyframe (every s-th frame)
+            instead of the previous frame (see `track`). Default 8: on 7-Scenes frames 0-299 a net
+            of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1 (docs/sfm.md).
     """
 
     name = "sfm"
@@ -44,7 +47,7 @@ class SfMPoseSource(PoseSource):
     def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
-                 refine_steps: int = 0, refine_lr: float = 2e-3) -> None:
+                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: int = 8) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -61,6 +64,9 @@ class SfMPoseSource(PoseSource):
         self.batch_size = int(batch_size)
         self.refine_steps = int(refine_steps)
         self.refine_lr = float(refine_lr)
+        if int(keyframe_stride) < 1:
+            raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {keyframe_stride}")
+        self.keyframe_stride = int(keyframe_stride)
         if threads is not None:
             torch.set_num_threads(int(threads))
 
@@ -102,14 +108,18 @@ class SfMPoseSource(PoseSource):
         return self._relative(T[0], T[1], fit[0], fit[1])
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain consecutive relative poses into camera-to-world poses.
+        """Chain relative poses into camera-to-world poses.
 
-        Frames whose step fails the forward-backward check keep the forward estimate
-        (the best available) but are flagged invalid with the reason.
+        With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
+        frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
+        chain), so n/s errors accumulate instead of n, at gaps up to s that the network was
+        trained on. Frames whose estimate fails the forward-backward check keep the forward
+        estimate (the best available) but are flagged invalid with the reason.
         """
         n = len(sequence)
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
+        s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
         poses = np.zeros((n, 4, 4))
@@ -124,30 +134,31 @@ class SfMPoseSource(PoseSource):
             bar = tqdm(total=n, unit="frame", dynamic_ncols=True, desc="sfm")
             bar.update(1)
         t0 = time.perf_counter()
-        prev = prepare_frame(sequence[0], self.size)
+        prepared = {0: prepare_frame(sequence[0], self.size)}
         ms[0] = (time.perf_counter() - t0) * 1e3
-        i = 1
-        while i < n:
+        j0 = 1
+        while j0 < n:
             t0 = time.perf_counter()
-            chunk = []
-            for j in range(i, min(n, i + self.batch_size)):
-                cur = prepare_frame(sequence[j], self.size)
-                chunk.append((prev, cur))  # (frame j-1, frame j)
-                prev = cur
-            # forward: target j-1, reference j -> T_j_{j-1}; backward: target j, reference j-1
-            T, fit = self.predict([(a, b) for a, b in chunk] + [(b, a) for a, b in chunk])
-            m = len(chunk)
+            js = list(range(j0, min(n, j0 + self.batch_size)))
+            kfs = [s * ((j - 1) // s) for j in js]
+            for j in js:
+                prepared[j] = prepare_frame(sequence[j], self.size)
+            # forward: target keyframe, reference j -> T_j_kf; backward: target j, reference keyframe
+            fwd = [(prepared[k], prepared[j]) for k, j in zip(kfs, js)]
+            T, fit = self.predict(fwd + [(b, a) for a, b in fwd])
+            m = len(js)
             per_frame = (time.perf_counter() - t0) * 1e3 / m
-            for k in range(m):
-                j = i + k
-                rel = self._relative(T[k], T[m + k], fit[k], fit[m + k])
-                poses[j] = poses[j - 1] @ se3_inv(rel.T_b_a)
+            for i, (k, j) in enumerate(zip(kfs, js)):
+                rel = self._relative(T[i], T[m + i], fit[i], fit[m + i])
+                poses[j] = poses[k] @ se3_inv(rel.T_b_a)
                 valid[j] = rel.valid
                 reasons[j] = rel.reason
                 ms[j] = per_frame
+            keep = s * ((js[-1]) // s)  # the keyframe the next frame needs
+            prepared = {i: f for i, f in prepared.items() if i == keep}
             if bar is not None:
                 bar.update(m)
-            i += m
+            j0 += m
         if bar is not None:
             bar.close()
         n_bad = int((~valid).sum())

@@ -44,6 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="checkpoint (with training state, for --resume)")
     p.add_argument("--resume", action="store_true", help="continue from --out")
     p.add_argument("--export", help="also write the weights alone (small, shippable) here at the end")
+    p.add_argument("--tune-on", metavar="ROOT", help="after training, pick kappa / merge distance of the mean shift "
+                   "by Overlap F on this labelled root (use the training domain, not the evaluation split)")
+    p.add_argument("--tune-split", default="all", help="split of --tune-on")
+    p.add_argument("--tune-every", type=int, default=1, help="every N-th frame of --tune-on scenes")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -106,6 +110,21 @@ def run(args: argparse.Namespace) -> int:
     res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta)
     print(f"{res.steps_done} steps in {res.seconds:.0f} s ({res.skipped_steps} skipped), "
           f"final loss {res.last_loss:.4f}; checkpoint {args.out}")
+    if args.tune_on:
+        from adapt.checkpoint import load_segmenter, set_checkpoint_clustering
+        from adapt.train_seg import tune_clustering
+        from mvss_geo.seg_eval import iter_frames, split_sequences
+
+        seg = load_segmenter(args.out)
+        frames = list(iter_frames(split_sequences(args.tune_on, args.tune_split), args.tune_every))
+        best, table = tune_clustering(seg, frames)
+        for opts, f, bf in table:
+            print(f"  kappa {opts['kappa']:g} merge {opts['merge_dist']:g}: Overlap F {100 * f:.1f}, "
+                  f"Boundary F {100 * bf:.1f}")
+        print(f"clustering chosen on {args.tune_on} ({args.tune_split}, {len(frames)} frames): "
+              f"kappa {best['kappa']:g}, merge_dist {best['merge_dist']:g}")
+        set_checkpoint_clustering(args.out, best, note={"clustering_tuned_on": {
+            "root": str(args.tune_on), "split": args.tune_split, "every": args.tune_every, "frames": len(frames)}})
     if args.export:
         export_weights(args.out, args.export, meta={"train_seconds": round(res.seconds),
                                                     "data_seconds": round(t_data)})

@@ -37,7 +37,7 @@ SPLITS = {"target": {"adapt": 0, "heldout": 100}, "pretrain": {"train": 0}}
 PNG_LEVEL = 1
 CAMERA = "kinect"
 #: bumped when the same seed and config render different images; recorded with every scene
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 
 def scene_seed(seed: int, domain: str, scene_id: int) -> int:

@@ -74,7 +74,7 @@ class SynthConfig:
     holes: Range = (0.0, 4.0)            # number of random missing-depth ellipses per frame
     hole_size_px: Range = (8.0, 45.0)    # ellipse semi-axis at 640x480
     dark_dropout: float = 0.5            # drop probability on very dark surfaces
-    dark_threshold: float = 0.08         # shaded luminance (0..1) below which a surface is "dark"
+    dark_threshold: float = 0.08         # albedo luminance (0..1) below which a material is "dark"
     grazing_deg: float = 80.0            # no depth beyond this incidence angle
     range_m: Range = (0.2, 4.0)          # no depth outside this working range (clean depth has none)
     color_noise: float = 4.0             # sigma on 0..255

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from mvss_geo.synth.textures import put_rows
+
 INVALID_ID = o3d.t.geometry.RaycastingScene.INVALID_ID
 
 
@@ -96,7 +98,7 @@ def _refine(rc, origin: np.ndarray, dirs: np.ndarray, coarse: Hits, off_c: np.nd
         t2, g2, n2 = _cast(rc, origin, d2, threads)
         t.reshape(-1)[idx] = t2
         g.reshape(-1)[idx] = g2
-        n.reshape(-1, 3)[idx] = n2
+        put_rows(n.reshape(-1, 3), idx, n2)
         nd.reshape(-1)[idx] = np.einsum("ij,ij->i", n2, d2)
         if not last:
             off.reshape(-1)[idx] = _plane_offset(t2, g2, n2, origin, d2)

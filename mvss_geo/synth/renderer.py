@@ -126,6 +126,9 @@ class SceneRenderer:
         depth = np.where(missed, np.float32(0.0), hits.t.reshape(-1))
         labels = self.instance_of_geometry.take(g)
         albedo = self.materials.albedo(g, origin, dirs, depth)
+        use_sensor = self.config.sensor if sensor is None else sensor
+        if use_sensor:  # the IR return depends on the material, not on the visible light
+            reflectance = (albedo @ np.array([0.299, 0.587, 0.114], dtype=np.float32)).reshape(h, w)
         light = self.scene.lighting
         colour, cos_inc = shade(albedo, hits.normal.reshape(-1, 3), hits.n_dot_d.reshape(-1), self._dir_norm,
                                 light.direction, light.ambient, light.rgb)
@@ -133,12 +136,10 @@ class SceneRenderer:
             colour[missed] = self.scene.background_rgb
         rgb = cv2.convertScaleAbs(colour.reshape(h, w, 3), alpha=255.0)  # rounds and saturates to uint8
         depth = depth.reshape(h, w)
-        use_sensor = self.config.sensor if sensor is None else sensor
         if use_sensor:
             if rng is None:
                 raise ConfigError("SceneRenderer.render: the sensor model needs an rng (e.g. frame_rng(seed, i))")
-            lum = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
-            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), lum, self.config, rng, self._depth_bank)
+            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), reflectance, self.config, rng, self._depth_bank)
             rgb = sensor_colour(rgb, self.config, rng, self._colour_bank)
         else:
             depth_s = depth

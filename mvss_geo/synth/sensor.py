@@ -39,9 +39,11 @@ def _window(bank: np.ndarray, h: int, w: int, rng: np.random.Generator) -> np.nd
     return bank[dy:dy + h, dx:dx + w]
 
 
-def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.ndarray,
+def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, reflectance: np.ndarray,
                  config: SynthConfig, rng: np.random.Generator, bank: np.ndarray | None = None) -> np.ndarray:
     """Noisy H x W float32 depth (0 = missing) from clean depth (0 = no hit).
+
+    reflectance: H x W albedo luminance (0..1); blobs of very dark material lose their depth.
 
     With `bank` (from noise_bank) the Gaussian noise is a random window of it (cheaper than
     drawing H W normals per frame); without, fresh noise is drawn.
@@ -60,17 +62,22 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, luminance: np.n
     z = z + sigma * normal
     drop = ~valid | (depth_m < config.range_m[0]) | (depth_m > config.range_m[1])
     if config.edge_dropout > 0:
+        # a band of about 3 pixels of the 640-wide sensor: dilated at full size; below half size
+        # one pixel is already wider, so fewer of its pixels are dropped
         edge = depth_edges(depth_m, config.edge_threshold_m)
+        p_edge = config.edge_dropout
         if scale >= 0.5:
             edge = cv2.dilate(edge.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        else:
+            p_edge *= min(1.0, 3.0 * scale)
         idx = np.flatnonzero(edge)
-        drop.reshape(-1)[idx[rng.random(idx.size, dtype=np.float32) < config.edge_dropout]] = True
+        drop.reshape(-1)[idx[rng.random(idx.size, dtype=np.float32) < p_edge]] = True
     if config.grazing_deg < 90:
         drop |= cos_incidence < np.cos(np.radians(config.grazing_deg))
     if config.dark_dropout > 0:  # blobs, not salt and pepper: a smooth random field thresholded
         coarse = rng.random((max(2, h // 12), max(2, w // 12)), dtype=np.float32)
         blobs = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
-        drop |= (luminance < config.dark_threshold) & (blobs > 1.0 - config.dark_dropout)
+        drop |= (reflectance < config.dark_threshold) & (blobs > 1.0 - config.dark_dropout)
     n_holes = int(rng.integers(int(config.holes[0]), int(config.holes[1]) + 1))
     if n_holes:
         mask = np.zeros((h, w), dtype=np.uint8)
