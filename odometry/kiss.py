@@ -180,8 +180,6 @@ class KissTracker:
             return pose, block
         gap = max(1, i - self.last_good)
         velocity = kiss.last_delta  # per-frame motion of the last good step
-        if block.startswith("repeated"):
-            return kiss.last_pose @ np.linalg.matrix_power(velocity, gap - 1), block
         if block:
             return kiss.last_pose @ np.linalg.matrix_power(velocity, gap), block
         kiss.last_delta = np.linalg.matrix_power(velocity, gap)  # predict over skipped frames

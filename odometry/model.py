@@ -151,7 +151,7 @@ class ModelTracking(PoseSource):
                 continue
             pred = T_prev @ velocity
             if block:
-                T_cur = T_prev if block.startswith("repeated") else pred
+                T_cur = pred
                 out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
                 T_prev = T_cur
                 continue

@@ -59,7 +59,7 @@ class PoseGraph(PoseSource):
     """
 
     def __init__(self, frontend: str = "rgbd", frontend_options: Optional[dict] = None, keyframe_every: int = 5,
-                 keyframe_window: int = 1, frame_to_keyframe: bool = False, loop_closure: bool = True, loop_radius_m: float = 0.3,
+                 keyframe_window: int = 1, frame_to_keyframe: bool = False, loop_closure: bool = False, loop_radius_m: float = 0.3,
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
                  sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
                  anchor: Optional[str] = None, anchor_options: Optional[dict] = None, anchor_sigma_t_m: float = 0.003,
@@ -204,7 +204,7 @@ class PoseGraph(PoseSource):
                 last_idx, last_frame = i, cur
             if reason:
                 # No measurement: keep the prediction, tie the node with a weak motion prior, flag it.
-                T_cur = est[-1] if block.startswith("repeated") else pred
+                T_cur = pred
                 weak = gtsam.noiseModel.Diagonal.Sigmas(np.full(6, 0.5))
                 add(new, i, i - 1, se3_inv(est[-1]) @ T_cur, weak, "weak")
             else:

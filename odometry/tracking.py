@@ -153,8 +153,9 @@ def input_problems(prev: Optional[PreparedFrame], cur: PreparedFrame, t_prev: Op
                    crit: LossCriteria) -> tuple[str, str]:
     """Problems of the input frame itself: (blocking reason, warning reason).
 
-    Blocking: no usable depth, or an exact repeat of the previous frame (no new
-    measurement). Warning: the timestamp does not increase (the pose is still
+    Blocking: no usable depth, or a depth image identical to the previous one (a stale
+    sensor frame, no new measurement: the real 7-Scenes kitchen has 17 such frames in
+    150-299; the frame keeps the constant-velocity prediction). Warning: the timestamp does not increase (the pose is still
     estimated, but the frame is flagged).
     """
     warn = ""
@@ -163,7 +164,7 @@ def input_problems(prev: Optional[PreparedFrame], cur: PreparedFrame, t_prev: Op
     if cur.valid_fraction < crit.min_valid_fraction:
         return f"no valid depth ({cur.valid_fraction * 100:.1f} % of pixels)", warn
     if prev is not None and cur.signature == prev.signature and np.array_equal(cur.depth_m, prev.depth_m):
-        return "repeated frame (identical to the previous one)", warn
+        return "repeated frame (depth identical to the previous one: no new measurement)", warn
     return "", warn
 
 
@@ -257,7 +258,7 @@ class FrameToFrameSource(PoseSource):
                 out.add(T0, not warn, warn, (time.perf_counter() - t0) * 1000)
                 continue
             if block:
-                T_cur = T_prev if block.startswith("repeated") else pred
+                T_cur = pred
                 out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
                 T_prev = T_cur
                 continue

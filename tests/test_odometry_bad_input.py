@@ -49,8 +49,9 @@ def test_bad_frames_flagged_and_recovered(bad_sequence, name, options, tmp_path)
     assert traj.valid[JUMP + 1] and traj.valid[UNSORTED + 1] and traj.valid[-1], flagged
     # a frame without a measurement keeps a prediction, not an identity pose
     assert not np.allclose(traj.T_world_cam[NO_DEPTH], np.eye(4))
-    # the repeated frame keeps the pose of the frame it repeats
-    np.testing.assert_allclose(traj.T_world_cam[REPEAT], traj.T_world_cam[REPEAT - 1], atol=1e-3)
+    # the repeated frame keeps the constant-velocity prediction: close to its neighbours
+    step = np.linalg.norm(traj.T_world_cam[REPEAT][:3, 3] - traj.T_world_cam[REPEAT - 1][:3, 3])
+    assert step < 0.02
     # the frames after the jump continue the good trajectory (compared with the ground truth)
     gt = bad_sequence.gt_poses
     from mvss_geo.metrics import ate

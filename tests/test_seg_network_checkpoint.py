@@ -154,3 +154,22 @@ def test_training_reduces_the_loss():
     r = train_segmentation(net, samples, TrainConfig(steps=30, batch_size=2, lr=3e-3, log_every=0, augment=False),
                            progress=False)
     assert np.mean(r.losses[-5:]) < 0.7 * np.mean(r.losses[:5])
+
+
+def test_tune_clustering_and_store_the_choice(tmp_path):
+    from adapt.checkpoint import set_checkpoint_clustering
+    from adapt.train_seg import tune_clustering
+
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 24))
+    seg = Segmenter(net, size=(40, 32), num_seeds=20, max_shift_pixels=500)
+    frames = [box_scene(40, 32, name=f"v{i}", seed=i) for i in range(2)]
+    grid = [{"kappa": 20.0}, {"kappa": 10.0, "merge_dist": 0.1}]
+    best, table = tune_clustering(seg, frames, grid)
+    assert len(table) == 2 and best in [t[0] for t in table]
+    assert best["num_seeds"] == 20  # options not in the grid are kept
+    assert best == max(table, key=lambda t: t[1])[0]
+    p = save_checkpoint(tmp_path / "c.pt", net, size=(40, 32), training={"step": 3})
+    set_checkpoint_clustering(p, best, note={"tuned": True})
+    ck = read_checkpoint(p)
+    assert ck["segmenter"]["clustering"] == best and ck["training"] == {"step": 3} and ck["meta"]["tuned"]

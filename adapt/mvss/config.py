@@ -22,6 +22,8 @@ class AdaptConfig:
     gap: int = 10
     stride: int = 1
     max_pairs_per_sequence: Optional[int] = None
+    # --- pseudo-labels
+    pseudo_label_clustering: dict = field(default_factory=dict)  # mean-shift overrides for the pseudo-labels only
     # --- association
     iou_threshold: float = 0.2         # lambda
     iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min

@@ -161,7 +161,7 @@ class MVSSTrainer:
             with timer("forward"):
                 emb = self.network(torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]]))
             with timer("clustering"):
-                opts = self.segmenter.clustering.to_dict()
+                opts = {**self.segmenter.clustering.to_dict(), **cfg.pseudo_label_clustering}
                 opts.pop("seed", None)
                 lab = [mean_shift_cluster(emb[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
                        for i, x in enumerate((x_r, x_t))]

@@ -59,6 +59,7 @@ def pose_curve(
     eval_indices: Optional[Sequence[int]] = None,
     progress: bool = False,
     mode: str = "fresh",
+    keyframe_stride: int = 8,
 ) -> dict:
     """Train on growing prefixes and score each network by ATE.
 
@@ -68,6 +69,7 @@ def pose_curve(
         cfg: training options (cfg.max_frames is replaced by the prefix).
         eval_indices: frames whose trajectory is scored (default: the whole sequence).
         mode: "fresh" (independent runs of cfg.steps) or "online" (one run, cfg.steps more per prefix).
+        keyframe_stride: of the SfMPoseSource that tracks the evaluation frames.
     Returns:
         {"points": [{"frames", "ate_m", "invalid_frames", "train_s", "final_loss"}], "identity_ate_m",
          "constvel_ate_m", "eval_frames", "config"}
@@ -83,6 +85,7 @@ def pose_curve(
     if mode not in ("fresh", "online"):
         raise ConfigError(f"pose-curve mode must be 'fresh' or 'online', got {mode!r}")
     out["mode"] = mode
+    out["keyframe_stride"] = keyframe_stride
     state = None
     for k, n in enumerate(prefixes):
         c = copy.deepcopy(cfg)
@@ -96,7 +99,7 @@ def pose_curve(
         if mode == "online":
             state = res.state()
         train_s = time.perf_counter() - t0
-        traj = SfMPoseSource(net=res.net, size=cfg.size).track(ev)
+        traj = SfMPoseSource(net=res.net, size=cfg.size, keyframe_stride=keyframe_stride).track(ev)
         point = {"frames": n, "steps": res.step, "ate_m": trajectory_ate(ev, traj.T_world_cam),
                  "invalid_frames": int((~traj.valid).sum()), "train_s": train_s,
                  "final_loss": res.history[-1]["loss"] if res.history else float("nan")}

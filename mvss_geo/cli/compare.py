@@ -27,6 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gap", type=int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
     p.add_argument("--lr", type=float, default=None, help="adaptation learning rate; if omitted: AdaptConfig.lr")
+    p.add_argument("--pl-merge-dist", type=float, default=None,
+                   help="mean-shift merge distance of the pseudo-labels of every MVSS row (evaluation keeps the checkpoint's)")
     p.add_argument("--weights", default=None, help="pretrained checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-weights", default=None, help="supervised checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-steps", type=int, default=0,
@@ -59,6 +61,8 @@ def build_config(args: argparse.Namespace):
         adapt_kw["lr"] = args.lr
     if args.gap is not None:
         adapt_kw["gap"] = args.gap
+    if args.pl_merge_dist is not None:
+        adapt_kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
     if args.max_pairs is not None:
         adapt_kw["max_pairs_per_sequence"] = args.max_pairs
     kw["adapt"] = adapt_kw

@@ -12,6 +12,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=500, help="optimiser steps per prefix (the same for all)")
     p.add_argument("--mode", choices=("fresh", "online"), default="fresh",
                    help="fresh: a new network per prefix; online: one network continued on each longer prefix")
+    p.add_argument("--keyframe-stride", type=int, default=8, help="keyframe stride of the tracking that is scored")
     p.add_argument("--eval", default=None, metavar="START:END", help="frames to score (default: all)")
     p.add_argument("--size", default="320x240", help="network input WIDTHxHEIGHT")
     p.add_argument("--batch-size", type=int, default=4)
@@ -49,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = TrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       max_gap=args.max_gap, seed=args.seed,
                       loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask))
-    result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress, mode=args.mode)
+    result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress, mode=args.mode,
+                        keyframe_stride=args.keyframe_stride)
     result["sequence"] = args.sequence
     out = Path(args.out)
     atomic_write_json(out.with_suffix(".json"), result)
