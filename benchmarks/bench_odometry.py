@@ -39,7 +39,10 @@ BACKENDS = {
     "icp-local": ("icp", {"local_model": True}),
     "kiss": ("kiss", {}),
     "model": ("model", {}),
+    "model-320": ("model", {"downsample": 2}),
     "posegraph": ("posegraph", {}),
+    "posegraph-kiss": ("posegraph", {"anchor": "kiss", "anchor_options": {"pixel_stride": 2}}),
+    "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),
 }
 DEFAULT_BACKENDS = "baseline,rgbd,rgbd-320,icp,icp-local,kiss,model,posegraph"
 SEQUENCES = ("kitchen", "kitchen-0-149", "kitchen-150-299", "tote", "synth")

@@ -148,3 +148,15 @@ def test_sequence_consistency_of_ground_truth_labels_is_high_and_drops_with_a_wr
     drifting = sequence_consistency(seq, lambda f: (f.labels > 0).astype(np.int32) * (np.arange(f.width) < 40 + f.timestamp),
                                   gap=3, stride=2)
     assert drifting.score < oracle.score
+
+
+def test_table_prior_moves_segments_on_the_plane_to_background():
+    from adapt.mvss.pseudo import table_prior
+
+    depth = np.full((H, W), Z, np.float32)
+    depth[10:30, 10:25] = Z - 0.1  # a box standing 10 cm in front of the "table" plane
+    lab = np.zeros((H, W), np.int32)
+    lab[10:30, 10:25] = 1          # the box
+    lab[30:45, 35:60] = 2          # a piece of the table the network took for an object
+    out = table_prior(lab, depth, K)
+    assert (out[10:30, 10:25] == 1).all() and (out[30:45, 35:60] == 0).all()

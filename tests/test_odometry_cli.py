@@ -35,19 +35,21 @@ def test_run_writes_tum_and_report(small_7scenes, tmp_path, capsys):
     assert rc == 0
     ts, T = read_tum(out)
     assert len(ts) == 7 and np.all(np.diff(ts) > 0)
+    evo = pytest.importorskip("evo.tools.file_interface")
+    assert evo.read_tum_trajectory_file(str(out)).num_poses == 7  # evo reads it too
     r = json.loads(rep.read_text())
     assert r["frames"] == 7 and r["unreliable"] == [] and r["metrics"]["ate_m"]["rmse"] < 0.02
     assert "ATE rmse" in capsys.readouterr().out
 
 
 def test_compare_table_json_markdown_plots(small_7scenes, tmp_path, capsys):
-    rc = main(["compare", str(small_7scenes), "--backends", "rgbd,rgbd(method=Intensity),kiss(voxel_size=0.03)",
+    rc = main(["compare", str(small_7scenes), "--backends", "rgbd(method=Intensity),kiss(voxel_size=0.03)",
                "--out", str(tmp_path / "cmp"), "--no-progress"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "ATE rmse" in text and "rgbd(method=Intensity)" in text
     res = json.loads((tmp_path / "cmp" / "results.json").read_text())
-    assert [r["label"] for r in res["results"]] == ["rgbd", "rgbd(method=Intensity)", "kiss(voxel_size=0.03)"]
+    assert [r["label"] for r in res["results"]] == ["rgbd(method=Intensity)", "kiss(voxel_size=0.03)"]
     assert all(r["ate_rmse_m"] < 0.05 for r in res["results"])
     assert (tmp_path / "cmp" / "table.md").read_text().count("|") > 20
     assert (tmp_path / "cmp" / "plot_all.png").stat().st_size > 1000

@@ -24,6 +24,7 @@ class AdaptConfig:
     max_pairs_per_sequence: Optional[int] = None
     # --- pseudo-labels
     pseudo_label_clustering: dict = field(default_factory=dict)  # mean-shift overrides for the pseudo-labels only
+    table_prior: bool = False          # segments lying mostly on the dominant plane -> background (adapt/mvss/pseudo.py)
     # --- association
     iou_threshold: float = 0.2         # lambda
     iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min

@@ -165,6 +165,11 @@ class MVSSTrainer:
                 opts.pop("seed", None)
                 lab = [mean_shift_cluster(emb[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
                        for i, x in enumerate((x_r, x_t))]
+                if cfg.table_prior:
+                    from adapt.mvss.pseudo import table_prior
+
+                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
+                           for i, (lb, x) in enumerate(zip(lab, (x_r, x_t)))]
             with timer("association"):
                 depth_r, depth_t = x_r["xyz"][2].numpy(), x_t["xyz"][2].numpy()
                 assoc = associate(lab[0], lab[1], depth_r, depth_t, x_r["K"], pp.T_t_r,

@@ -23,6 +23,8 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="IoU of the association: both directions (paper) or r->t only (published code)")
     g.add_argument("--pl-merge-dist", type=float, default=None,
                    help="mean-shift merge distance for the pseudo-labels only (default: the checkpoint's)")
+    g.add_argument("--table-prior", action="store_true",
+                   help="pseudo-label segments lying mostly on the dominant (table) plane become background")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
@@ -40,6 +42,8 @@ def config_from_args(args: argparse.Namespace, **extra):
         kw["w_dense"] = 0.0
     if args.no_intra:
         kw["w_intra"] = 0.0
+    if getattr(args, "table_prior", False):
+        kw["table_prior"] = True
     if getattr(args, "pl_merge_dist", None) is not None:
         kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
     kw.update(extra)
