@@ -54,6 +54,9 @@ class PoseGraph(PoseSource):
         anchor: optional second, drift-poor tracker run on every frame ("kiss": KISS-ICP with
             its local map); its relative pose between consecutive keyframes is added as an
             edge with sigmas anchor_sigma_t_m / anchor_sigma_r_rad (Huber).
+        keyframe_frontend_options: options of a second instance of the front end used for the
+            keyframe edges only (e.g. {"downsample": 1}: full resolution every k-th frame,
+            where the drift is decided, at 1/k of its cost); None = the front end itself.
         anchor_options: options of the anchor backend (default for kiss: pixel_stride=1, on
             the front end's working resolution).
     """
@@ -63,11 +66,14 @@ class PoseGraph(PoseSource):
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
                  sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
                  anchor: Optional[str] = None, anchor_options: Optional[dict] = None, anchor_sigma_t_m: float = 0.003,
-                 anchor_sigma_r_rad: float = 0.002):
+                 anchor_sigma_r_rad: float = 0.002, keyframe_frontend_options: Optional[dict] = None):
         if frontend == "posegraph":
             raise ConfigError("posegraph: the front end cannot be posegraph itself")
         opts = dict(DEFAULT_FRONTEND if frontend_options is None and frontend == "rgbd" else (frontend_options or {}))
         self.frontend = create(frontend, **opts)
+        self.kf_frontend = self.frontend
+        if keyframe_frontend_options is not None:
+            self.kf_frontend = create(frontend, **{**opts, **keyframe_frontend_options})
         if not isinstance(self.frontend, FrameToFrameSource):
             raise ConfigError(f"posegraph: front end {frontend!r} is not a pairwise (frame-to-frame) backend")
         if keyframe_every < 2:
@@ -129,6 +135,7 @@ class PoseGraph(PoseSource):
         from tqdm import tqdm
 
         fe = self.frontend
+        kfe = self.kf_frontend
         crit = fe.criteria
         n = len(sequence)
         out = TrajectoryBuilder(sequence)
@@ -158,7 +165,8 @@ class PoseGraph(PoseSource):
 
         for i in tqdm(range(n), disable=not progress, desc=self.name, unit="frame"):
             t0 = time.perf_counter()
-            cur = fe.prepare(sequence[i], i)
+            frame = sequence[i]
+            cur = fe.prepare(frame, i)
             block, warn = input_problems(prev_frame, cur, timestamps[i - 1] if i else None, timestamps[i], crit)
             prev_frame = cur
             if anchor is not None:
@@ -177,7 +185,7 @@ class PoseGraph(PoseSource):
                 values.insert(X(0), gtsam.Pose3(T0))
                 est.append(T0)
                 keyframes.append(0)
-                kept[0] = cur
+                kept[0] = cur if kfe is fe else kfe.prepare(frame, 0)
                 good_frame = last_frame = cur
                 last_idx = 0
                 isam.update(new, values)
@@ -213,19 +221,24 @@ class PoseGraph(PoseSource):
                 kf = keyframes[-1]
                 is_kf = i - kf >= self.keyframe_every
                 targets = keyframes[-self.keyframe_window:] if is_kf else ([kf] if self.frame_to_keyframe else [])
+                cur_kf = cur if kfe is fe else None
                 for k in targets:
                     if k == i - 1 or k not in kept:
                         continue
-                    rk = fe.register(cur, kept[k], se3_inv(est[k]) @ T_cur, gap=i - k)
+                    if cur_kf is None:
+                        cur_kf = kfe.prepare(frame, i)
+                    rk = kfe.register(cur_kf, kept[k], se3_inv(est[k]) @ T_cur, gap=i - k)
                     if rk.valid:
                         add(new, i, k, rk.T_b_a, self._noise(rk, "huber"), "key")
                 if is_kf and kf in anchor_pose and i in anchor_pose:
                     add(new, i, kf, se3_inv(anchor_pose[kf]) @ anchor_pose[i], anchor_noise, "anchor")
                 if is_kf:
+                    if cur_kf is None:
+                        cur_kf = kfe.prepare(frame, i)
                     if self.loop_closure:
-                        self._loops(i, cur, T_cur, keyframes, kept, est, new, add)
+                        self._loops(i, cur_kf, T_cur, keyframes, kept, est, new, add)
                     keyframes.append(i)
-                    kept[i] = cur
+                    kept[i] = cur_kf
             values.insert(X(i), gtsam.Pose3(T_cur))
             est.append(T_cur)
             isam.update(new, values)
@@ -267,10 +280,10 @@ class PoseGraph(PoseSource):
                 cands.append((dt + 0.1 * dr, k))
         for _, k in sorted(cands)[: self.max_loop_candidates]:
             init = se3_inv(est[k]) @ T_cur
-            fwd = self.frontend.register(cur, kept[k], init, gap=10**6)
+            fwd = self.kf_frontend.register(cur, kept[k], init, gap=10**6)
             if not fwd.valid:
                 continue
-            bwd = self.frontend.register(kept[k], cur, se3_inv(fwd.T_b_a), gap=10**6)
+            bwd = self.kf_frontend.register(kept[k], cur, se3_inv(fwd.T_b_a), gap=10**6)
             from odometry.base import check_forward_backward
 
             chk = check_forward_backward(fwd, bwd, 0.02, 0.05)

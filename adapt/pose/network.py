@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 CONV_CHANNELS = (16, 32, 64, 128, 256, 256, 256)
 CONV_KERNELS = (7, 5, 3, 3, 3, 3, 3)

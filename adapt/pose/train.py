@@ -42,7 +42,7 @@ class TrainConfig:
         rotation: "euler" (published code) or "axisangle".
         output_exp: train the explainability decoder (needed for the paper's loss).
         loss: PoseLossConfig.
-        checkpoint_every: steps between checkpoints (and one at the end).
+        checkpoint_every: steps between checkpoints (and one at the end; <= 0: only at the end).
         max_frames: use only the first `max_frames` frames of each sequence (None: all).
     """
 
@@ -172,7 +172,8 @@ def train_pose(
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{window[-1]['loss']:.4f}" if window else f"{history[-1]['loss']:.4f}")
-        if out is not None and (step % cfg.checkpoint_every == 0 or step == cfg.steps):
+        periodic = cfg.checkpoint_every > 0 and step % cfg.checkpoint_every == 0
+        if out is not None and (periodic or step == cfg.steps):
             save_checkpoint(out, net, opt, step, cfg.to_dict(), history)
     if bar is not None:
         bar.close()
