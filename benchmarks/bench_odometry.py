@@ -17,7 +17,6 @@ synthetic `target` scene of mvss_geo.synth, written once to --synth-dir).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -99,7 +98,7 @@ def run_one(seq, label: str) -> dict:
            "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20]}
     edges = getattr(src, "edges", None)
     if edges:
-        row["edges"] = {k: sum(1 for e in edges if e[2] == k) for k in ("seq", "key", "loop", "weak")}
+        row["edges"] = {k: sum(1 for e in edges if e[2] == k) for k in ("seq", "key", "loop", "weak", "anchor")}
     return row
 
 

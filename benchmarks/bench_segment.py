@@ -1,6 +1,6 @@
 """Inference time of one 640x480 frame: embedding (small network at its input size) + mean-shift clustering.
 
-    python benchmarks/bench_segment.py [--weights CKPT] [--threads 2] [--repeats 10]
+    python benchmarks/bench_segment.py [--weights CKPT] [--threads 1] [--repeats 10]
 
 Prints the median wall time per frame of Segmenter.segment (resize, network, clustering,
 nearest upsampling to 640x480) and of its two parts. Uses a real 640x480 frame of
@@ -35,7 +35,7 @@ def load_frame():
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped pretrained one, else a random small net)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1: the shared 2-core machine; 2 threads under load spin-wait)")
     ap.add_argument("--repeats", type=int, default=10)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)

@@ -3,7 +3,7 @@ frame to frame or frame to a local model (the last few tracked frames, fused).""
 from __future__ import annotations
 
 from collections import deque
-from typing import Optional, Sequence
+from typing import Sequence
 
 import numpy as np
 

@@ -31,6 +31,9 @@ from odometry.tracking import FrameToFrameSource, TrajectoryBuilder, initial_pos
 log = logging.getLogger(__name__)
 
 DEFAULT_FRONTEND = {"downsample": 2}
+#: keyframe edges at full resolution: measured on 7-Scenes 0-299, 2.4 cm against 2.8 cm with
+#: 320x240 keyframe edges, for 1/keyframe_every of a full-resolution registration per frame.
+DEFAULT_KEYFRAME_FRONTEND = {"downsample": 1}
 
 
 @register("posegraph")
@@ -66,16 +69,17 @@ class PoseGraph(PoseSource):
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
                  sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
                  anchor: Optional[str] = None, anchor_options: Optional[dict] = None, anchor_sigma_t_m: float = 0.003,
-                 anchor_sigma_r_rad: float = 0.002, keyframe_frontend_options: Optional[dict] = None):
+                 anchor_sigma_r_rad: float = 0.002, keyframe_frontend_options: Optional[dict] = DEFAULT_KEYFRAME_FRONTEND):
         if frontend == "posegraph":
             raise ConfigError("posegraph: the front end cannot be posegraph itself")
         opts = dict(DEFAULT_FRONTEND if frontend_options is None and frontend == "rgbd" else (frontend_options or {}))
         self.frontend = create(frontend, **opts)
-        self.kf_frontend = self.frontend
-        if keyframe_frontend_options is not None:
-            self.kf_frontend = create(frontend, **{**opts, **keyframe_frontend_options})
         if not isinstance(self.frontend, FrameToFrameSource):
             raise ConfigError(f"posegraph: front end {frontend!r} is not a pairwise (frame-to-frame) backend")
+        self.kf_frontend = self.frontend
+        kf_opts = {**opts, **(keyframe_frontend_options or {})}
+        if kf_opts != opts:
+            self.kf_frontend = create(frontend, **kf_opts)
         if keyframe_every < 2:
             raise ConfigError(f"posegraph: keyframe_every must be >= 2, got {keyframe_every}")
         self.keyframe_every = int(keyframe_every)
