@@ -88,12 +88,20 @@ def run_one(seq, label: str) -> dict:
     traj = src.track(seq)
     wall = time.perf_counter() - t0
     gt = seq.gt_poses
-    a = ate(gt, traj.T_world_cam, align="se3")
-    r = rpe(gt, traj.T_world_cam, delta=1)
+    from mvss_geo.errors import TrajectoryError
+
+    nan = float("nan")
+    try:
+        a = ate(gt, traj.T_world_cam, align="se3")
+        r = rpe(gt, traj.T_world_cam, delta=1)
+        err = (a.rmse, a.stats.max, r.trans.rmse, r.rot_deg.rmse)
+    except TrajectoryError as exc:  # e.g. every frame lost: nothing to align
+        err = (nan, nan, nan, nan)
+        print(f"   {label}: {exc}", flush=True)
     ms = np.asarray(traj.ms_per_frame)
     row = {"label": label, "backend": backend, "options": options, "frames": len(traj),
-           "ate_rmse_m": a.rmse, "ate_max_m": a.stats.max, "rpe_trans_rmse_m": r.trans.rmse,
-           "rpe_rot_rmse_deg": r.rot_deg.rmse, "ms_median": float(np.median(ms)), "ms_mean": float(ms.mean()),
+           "ate_rmse_m": err[0], "ate_max_m": err[1], "rpe_trans_rmse_m": err[2],
+           "rpe_rot_rmse_deg": err[3], "ms_median": float(np.median(ms)), "ms_mean": float(ms.mean()),
            "wall_s": wall, "unreliable": len(traj.unreliable),
            "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20]}
     edges = getattr(src, "edges", None)

@@ -75,14 +75,16 @@ class ModelTracking(PoseSource):
         model.integrate(inp, 1.0, self.depth_max, self.trunc)
         model.synthesize_model_frame(ray, 1.0, 0.1, self.depth_max, self.trunc, self.method != "PointToPlane")
 
-    def _track_one(self, model, inp, ray, gap: int) -> RelativePose:
+    def _track_one(self, model, inp, ray, gap: int, valid_fraction: float = 1.0) -> RelativePose:
         """Track `inp` against the raycast `ray` (rendered at the model's current pose): T_ray_inp."""
         try:
             res = model.track_frame_to_model(inp, ray, 1.0, self.depth_max, self.depth_diff, self._method,
                                              self._criteria)
         except RuntimeError as exc:
             return invalid(f"frame-to-model tracking failed: {str(exc).splitlines()[0][-120:]}")
-        rel = RelativePose(orthonormalize(res.transformation.numpy()), True, float(res.fitness))
+        # Open3D's fitness is over all pixels: normalise by the share with valid depth
+        fitness = float(res.fitness) / max(valid_fraction, 1e-6)
+        rel = RelativePose(orthonormalize(res.transformation.numpy()), True, min(1.0, fitness))
         return self.criteria.check(rel, gap)
 
     # ------------------------------------------------------------ API
@@ -115,7 +117,7 @@ class ModelTracking(PoseSource):
             model.update_frame_pose(1, self._o3d.core.Tensor(np.asarray(init_T_b_a, dtype=np.float64)))
             model.synthesize_model_frame(ray, 1.0, 0.1, self.depth_max, self.trunc, self.method != "PointToPlane")
         self._set(inp, pa)
-        rel = self._track_one(model, inp, ray, 1)
+        rel = self._track_one(model, inp, ray, 1, pa.valid_fraction)
         if rel.valid and init_T_b_a is not None:
             rel.T_b_a = orthonormalize(np.asarray(init_T_b_a) @ rel.T_b_a)
         return rel
@@ -157,7 +159,7 @@ class ModelTracking(PoseSource):
                 continue
             self._set(inp, cur)
             # The raycast `ray` shows the model from the last good pose; the tracker returns T_good_cur.
-            rel = self._track_one(model, inp, ray, i - last_good)
+            rel = self._track_one(model, inp, ray, i - last_good, cur.valid_fraction)
             if rel.valid:
                 T_cur = orthonormalize(T_last_good @ rel.T_b_a)
                 if i - last_good == 1:

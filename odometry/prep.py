@@ -14,9 +14,11 @@ from mvss_geo.geometry import scale_intrinsics
 def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Shrink colour and depth by an integer `factor` with pixel-centre-consistent K.
 
-    Colour is area-averaged; depth is the mean of each factor x factor block, kept
-    only where every pixel of the block is valid and the block does not straddle a
-    depth edge (spread > 2 cm + 2 %), so no foreground/background mixtures appear.
+    Colour is area-averaged; depth is the mean of the valid pixels of each
+    factor x factor block, dropped where the block straddles a depth edge
+    (spread > 2 cm + 2 %), so no foreground/background mixtures appear. Blocks with
+    some invalid pixels are kept (sparse sensors such as the tote sample's have
+    few complete blocks).
 
     Returns:
         rgb (h x w x 3 uint8), depth_m (h x w float32), K (3x3) of the smaller images.
@@ -30,7 +32,7 @@ def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor
     n = valid.sum(axis=(1, 3))
     dmax = d.max(axis=(1, 3))
     dmin = np.where(valid, d, np.inf).min(axis=(1, 3))
-    out = np.where(n == factor * factor, d.sum(axis=(1, 3)) / (factor * factor), 0.0)
+    out = np.where(n > 0, d.sum(axis=(1, 3)) / np.maximum(n, 1), 0.0)
     out[(dmax - dmin) > 0.02 + 0.02 * dmax] = 0.0
     rgb_s = cv2.resize(rgb[: hs * factor, : ws * factor], (ws, hs), interpolation=cv2.INTER_AREA)
     return rgb_s, out.astype(np.float32), scale_intrinsics(K, 1.0 / factor, 1.0 / factor)

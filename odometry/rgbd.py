@@ -9,7 +9,7 @@ from mvss_geo.errors import ConfigError
 from odometry.base import RelativePose
 from odometry.prep import PreparedFrame
 from odometry.registry import register
-from odometry.tracking import FrameToFrameSource
+from odometry.tracking import FrameToFrameSource, projective_fitness
 
 METHODS = ("Hybrid", "Intensity", "PointToPlane")
 
@@ -29,7 +29,10 @@ class RGBDOdometry(FrameToFrameSource):
         information_dist_m: correspondence distance for the information matrix.
         **kwargs: FrameToFrameSource options (constant_velocity, criteria).
 
-    Fitness is Open3D's: the share of source pixels with a depth correspondence.
+    Fitness is projective (odometry.tracking.projective_fitness): the share of the
+    source's valid pixels that land on target depth within 3 cm. Open3D's own
+    fitness counts inliers over all pixels and came out at 0.01 for a correct
+    estimate on the sparse tote depth, so it cannot be thresholded.
     """
 
     def __init__(self, method: str = "Hybrid", criteria_iterations: Sequence[int] = (20, 10, 5), downsample: int = 1,
@@ -50,6 +53,7 @@ class RGBDOdometry(FrameToFrameSource):
         self.information = bool(information)
         self.information_dist_m = float(information_dist_m)
         self._od = od
+        self._fit_stride = 4 if self.downsample == 1 else 2
         self._o3c = o3d.core
 
     def _register(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: np.ndarray) -> RelativePose:
@@ -58,7 +62,7 @@ class RGBDOdometry(FrameToFrameSource):
             source.rgbd_t(), target.rgbd_t(), source.K_t(), init, 1.0, self.depth_max,
             self._criteria, self._method, self._params)
         T = res.transformation.numpy().astype(np.float64)
-        fitness = float(res.fitness)
+        fitness = projective_fitness(source.points(self._fit_stride), T, target) if np.all(np.isfinite(T)) else 0.0
         info = None
         if self.information and np.all(np.isfinite(T)):
             info = self._od.compute_odometry_information_matrix(
