@@ -20,6 +20,13 @@ from mvss_geo.errors import DataError
 PathLike = Union[str, os.PathLike]
 
 
+def _default_file_mode() -> int:
+    # mkstemp creates 0600 files; give outputs the mode a plain open() would (0666 & ~umask).
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @contextlib.contextmanager
 def atomic_open(path: PathLike, mode: str = "wb", encoding: str | None = None) -> Iterator[IO]:
     """Open a temporary file next to `path` for writing; on clean exit it replaces `path`.
@@ -37,6 +44,7 @@ def atomic_open(path: PathLike, mode: str = "wb", encoding: str | None = None) -
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
