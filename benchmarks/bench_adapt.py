@@ -7,7 +7,8 @@ Renders one synthetic target scene in memory (rendering is not timed), then runs
 input resolution: pose tracking, forward, clustering, association, losses and the
 optimiser step are all inside the timed pass. Peak memory is this process's
 ru_maxrss (it includes the rendered scene and the Python/torch/Open3D runtime).
-Prints one JSON line.
+Prints one JSON line, with the CPU time per pair (load-independent; with --threads 1 its inverse
+is the pair rate of one idle core).
 """
 from __future__ import annotations
 
@@ -45,13 +46,18 @@ def main(argv=None) -> int:
                           tuple(args.size))
     render_s = time.perf_counter() - t0
     seg = load_segmenter(args.weights)
+    cpu0 = time.process_time()
     res = adapt([seq], seg, AdaptConfig(pose=args.pose, gap=args.gap, checkpoint_every=0), out_dir=None)
+    cpu_s = time.process_time() - cpu0
     d = res.as_dict()
     n = max(d["steps"], 1)
     out = {
         "pose": args.pose, "frames": args.frames, "render_size": list(args.size), "network_size": list(seg.size),
         "threads": args.threads, "pairs": d["steps"], "trained": d["trained"], "skipped_pose": d["skipped_pose"],
         "pairs_per_second": round(d["pairs_per_second"], 3), "wall_seconds": round(d["wall_seconds"], 2),
+        # CPU seconds of this process per pair: independent of other processes' load; with one
+        # thread, 1 / cpu_seconds_per_pair is the rate an idle core would give
+        "cpu_seconds_per_pair": round(cpu_s / n, 3),
         "ms_per_pair_by_stage": {k: round(1000 * v / n, 1) for k, v in d["seconds_by_stage"].items()},
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
         "render_seconds": round(render_s, 2), "cpu_count": os.cpu_count(),
