@@ -180,7 +180,12 @@ def compare_backends(sequence: RGBDSequence, specs: Sequence[tuple[str, str, dic
             continue
         row.update(frames=len(traj), unreliable=len(traj.unreliable),
                    ms_per_frame_median=float(np.median(traj.ms_per_frame)), _traj=traj)
-        ev = evaluate_against_gt(traj, sequence, rpe_delta)
+        try:
+            ev = evaluate_against_gt(traj, sequence, rpe_delta)
+        except MvssError as exc:  # e.g. a trajectory that cannot be aligned: report, keep comparing
+            row["error"] = f"evaluation failed: {exc}"
+            results.append(row)
+            continue
         if ev:
             row.update(ate_rmse_m=ev["ate_m"]["rmse"], ate_max_m=ev["ate_m"]["max"],
                        rpe_trans_rmse_m=ev["rpe"]["trans_m"]["rmse"], rpe_rot_rmse_deg=ev["rpe"]["rot_deg"]["rmse"],

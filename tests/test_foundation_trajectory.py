@@ -79,9 +79,17 @@ def test_umeyama_recovers_known_sim3():
     assert s1 == 1.0
     with pytest.raises(TrajectoryError, match="at least 3"):
         umeyama(x[:2], y[:2])
+    # Collinear motion: the rotation about the line is free, but the fit is still exact.
     line = np.outer(np.arange(10.0), [1, 0, 0])
+    R_l, t_l, _ = umeyama(line, line + [0, 1, 0])
+    np.testing.assert_allclose(line @ R_l.T + t_l, line + [0, 1, 0], atol=1e-9)
+    # A stationary estimate (identity baseline): SE(3) matches centroids, Sim(3) is undefined.
+    still = np.zeros((10, 3))
+    R0, t0, s0 = umeyama(still, x[:10])
+    np.testing.assert_allclose(R0, np.eye(3))
+    np.testing.assert_allclose(t0, x[:10].mean(axis=0))
     with pytest.raises(TrajectoryError, match="degenerate"):
-        umeyama(line, line)
+        umeyama(still, x[:10], with_scale=True)
 
 
 def test_ate_perfect_rigid_and_scaled():

@@ -188,8 +188,16 @@ def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> tuple[np.
     sigma_x = np.sum(xc ** 2) / n
     cov = yc.T @ xc / n
     U, d, Vt = np.linalg.svd(cov)
-    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
-        raise TrajectoryError("alignment impossible: the positions are degenerate (all equal or collinear)")
+    rank = np.count_nonzero(d > np.finfo(d.dtype).eps)
+    if rank == 0:
+        # A stationary estimate (e.g. the identity baseline): every rotation is optimal for
+        # SE(3), so take R = I and only match the centroids; the scale of Sim(3) is undefined.
+        if with_scale or sigma_x > 0:
+            raise TrajectoryError("alignment impossible: the positions are degenerate (all equal)")
+        return np.eye(3), my - mx, 1.0
+    # Rank 1 (collinear motion) leaves a rotation about the line free; the SVD solution below
+    # is still a least-squares optimum (evo refuses rank < 2; we keep it so straight-line
+    # trajectories can be scored).
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
