@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from mvss_geo.errors import DataError
-from mvss_geo.geometry import Reprojection, reproject, se3_inv, warp_labels
+from mvss_geo.geometry import reproject, se3_inv, warp_labels
 
 IGNORE = -1
 DIRECTIONS = ("both", "rt", "tr", "min")

@@ -10,7 +10,7 @@ import argparse
 import importlib
 import logging
 import sys
-from typing import Callable
+from typing import Callable, Iterable
 
 
 def make_main(prog: str, description: str, commands: dict[str, tuple[str, str]]) -> Callable[[list[str] | None], int]:
@@ -47,3 +47,25 @@ def make_main(prog: str, description: str, commands: dict[str, tuple[str, str]])
             return 130
 
     return main
+
+
+def parse_key_values(items: Iterable[str] | None, flag: str = "option") -> dict:
+    """["key=value", ...] -> dict; values are JSON where they parse ("3", "true", "[20,10,5]", "{...}"), else text.
+
+    Raises:
+        ConfigError: an item without "=" (the message names `flag` and the item).
+    """
+    import json
+
+    from mvss_geo.errors import ConfigError
+
+    out: dict = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            out[key.strip()] = value
+    return out

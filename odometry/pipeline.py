@@ -7,7 +7,6 @@
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
+from mvss_geo.command_line import parse_key_values
 from mvss_geo.errors import ConfigError, TrajectoryError
 from mvss_geo.frame import RGBDSequence
 from odometry.base import Trajectory
@@ -40,17 +40,8 @@ def open_range(path: Union[str, Path], start: int = 0, end: Optional[int] = None
 
 
 def parse_options(pairs: Sequence[str]) -> dict:
-    """["key=value", ...] -> dict; values are JSON when they parse ("3", "true", "[20,10,5]", "{...}"), else text."""
-    out = {}
-    for p in pairs or ():
-        if "=" not in p:
-            raise ConfigError(f"backend option {p!r} is not key=value")
-        k, v = p.split("=", 1)
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
-    return out
+    """["key=value", ...] -> dict of backend options (values parsed as JSON where they parse)."""
+    return parse_key_values(pairs, "backend option")
 
 
 def run_backend(sequence: RGBDSequence, backend: str, options: Optional[dict] = None, progress: bool = False) -> Trajectory:
@@ -196,7 +187,7 @@ def compare_backends(sequence: RGBDSequence, specs: Sequence[tuple[str, str, dic
 
 def format_table(results: Sequence[dict], markdown: bool = False) -> str:
     """A fixed-width (or Markdown) table of `compare_backends` results."""
-    head = ["backend", "ATE rmse (cm)", "ATE max (cm)", f"RPE (mm/frame)", "RPE (deg)", "ms/frame (median)",
+    head = ["backend", "ATE rmse (cm)", "ATE max (cm)", "RPE (mm/frame)", "RPE (deg)", "ms/frame (median)",
             "unreliable"]
 
     def cells(r):

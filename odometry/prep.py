@@ -27,15 +27,27 @@ def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor
         return rgb, depth_m, K
     h, w = depth_m.shape
     hs, ws = h // factor, w // factor
-    d = depth_m[: hs * factor, : ws * factor].reshape(hs, factor, ws, factor)
-    valid = d > 0
-    n = valid.sum(axis=(1, 3))
-    dmax = d.max(axis=(1, 3))
-    dmin = np.where(valid, d, np.inf).min(axis=(1, 3))
-    out = np.where(n > 0, d.sum(axis=(1, 3)) / np.maximum(n, 1), 0.0)
-    out[(dmax - dmin) > 0.02 + 0.02 * dmax] = 0.0
+    d = np.asarray(depth_m[: hs * factor, : ws * factor], dtype=np.float32)
+    # elementwise over the factor**2 strided sub-images: ~10x faster than reductions over a
+    # (hs, f, ws, f) reshape (which dominated the 320x240 front end's preprocessing)
+    inf = np.float32(np.inf)
+    s = n = dmax = dmin = None
+    for i in range(factor):
+        for j in range(factor):
+            b = d[i::factor, j::factor]
+            v = b > 0
+            bm = np.where(v, b, inf)
+            if s is None:
+                s, n, dmax, dmin = b.copy(), v.astype(np.int32), b.copy(), bm
+            else:
+                s += b
+                n += v
+                np.maximum(dmax, b, out=dmax)
+                np.minimum(dmin, bm, out=dmin)
+    out = np.where(n > 0, s / np.maximum(n, 1), np.float32(0.0)).astype(np.float32)
+    out[(dmax - dmin) > np.float32(0.02) + np.float32(0.02) * dmax] = 0.0
     rgb_s = cv2.resize(rgb[: hs * factor, : ws * factor], (ws, hs), interpolation=cv2.INTER_AREA)
-    return rgb_s, out.astype(np.float32), scale_intrinsics(K, 1.0 / factor, 1.0 / factor)
+    return rgb_s, out, scale_intrinsics(K, 1.0 / factor, 1.0 / factor)
 
 
 @dataclass
@@ -84,6 +96,19 @@ class PreparedFrame:
 
             self._cache["K_t"] = o3d.core.Tensor(self.K)
         return self._cache["K_t"]
+
+    def depth_t_sub(self, stride: int):
+        """(open3d Image of depth[::stride, ::stride], its 3x3 K tensor): a cheap view for the
+        information matrix (its shape, not its scale, is what `posegraph` uses)."""
+        key = ("depth_sub", stride)
+        if key not in self._cache:
+            import open3d as o3d
+
+            K = self.K.copy()
+            K[:2] /= stride  # pixel u_sub samples u = stride * u_sub (no half-pixel shift)
+            self._cache[key] = (o3d.t.geometry.Image(np.ascontiguousarray(self.depth_m[::stride, ::stride])),
+                                o3d.core.Tensor(K))
+        return self._cache[key]
 
     def points(self, stride: int = 1) -> np.ndarray:
         """M x 3 float64 camera-frame points of valid pixels (every `stride`-th pixel)."""

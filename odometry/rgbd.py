@@ -20,13 +20,20 @@ class RGBDOdometry(FrameToFrameSource):
 
     Args:
         method: "Hybrid" (depth + intensity), "Intensity" or "PointToPlane".
-        criteria_iterations: iterations per pyramid level, coarse last as in Open3D
-            (its default (10, 5, 3) stops early: the path comes out ~5 % short; see REFERENCE 6).
+        criteria_iterations: iterations per pyramid level, COARSEST FIRST (Open3D uses
+            criteria[n_levels - 1 - level]; measured: 20 iterations on the first entry cost
+            ~1/4 of those on the last). Open3D's default (10, 5, 3) stops early at the finest
+            level: the path comes out ~5 % short (REFERENCE 6). `posegraph` runs its consecutive
+            front end with (6, 6, 5) (same accuracy there, ~1/3 less time); the Intensity
+            method needs the coarse iterations for larger motions (tests/test_odometry_pairs.py).
         downsample: run at 1/downsample resolution (K scaled); 2 = 320x240 for VGA input.
         depth_max: clip depth beyond this (m).
         depth_outlier_trunc, depth_huber_delta, intensity_huber_delta: Open3D loss parameters.
         information: compute the 6x6 information matrix of each estimate (needed by `posegraph`).
         information_dist_m: correspondence distance for the information matrix.
+        information_stride: compute it on every n-th pixel (row and column) of the depth
+            (posegraph normalises its scale away; 2 = a quarter of the cost). Not computed at all
+            inside this backend's own `track`, which does not use it.
         **kwargs: FrameToFrameSource options (constant_velocity, criteria).
 
     Fitness is projective (odometry.tracking.projective_fitness): the share of the
@@ -38,7 +45,7 @@ class RGBDOdometry(FrameToFrameSource):
     def __init__(self, method: str = "Hybrid", criteria_iterations: Sequence[int] = (20, 10, 5), downsample: int = 1,
                  depth_max: float = 3.0, depth_outlier_trunc: float = 0.07, depth_huber_delta: float = 0.05,
                  intensity_huber_delta: float = 0.1, information: bool = True, information_dist_m: float = 0.02,
-                 **kwargs):
+                 information_stride: int = 2, **kwargs):
         super().__init__(downsample=downsample, depth_max=depth_max, **kwargs)
         import open3d as o3d
 
@@ -52,6 +59,7 @@ class RGBDOdometry(FrameToFrameSource):
         self._params = od.OdometryLossParams(depth_outlier_trunc, depth_huber_delta, intensity_huber_delta)
         self.information = bool(information)
         self.information_dist_m = float(information_dist_m)
+        self.information_stride = max(1, int(information_stride))
         self._od = od
         self._fit_stride = 4 if self.downsample == 1 else 2
         self._o3c = o3d.core
@@ -64,8 +72,11 @@ class RGBDOdometry(FrameToFrameSource):
         T = res.transformation.numpy().astype(np.float64)
         fitness = projective_fitness(source.points(self._fit_stride), T, target) if np.all(np.isfinite(T)) else 0.0
         info = None
-        if self.information and np.all(np.isfinite(T)):
+        if self.information and self._information_needed and np.all(np.isfinite(T)):
+            if self.information_stride > 1:
+                (sd, sK), (td, _) = source.depth_t_sub(self.information_stride), target.depth_t_sub(self.information_stride)
+            else:
+                sd, td, sK = source.rgbd_t().depth, target.rgbd_t().depth, source.K_t()
             info = self._od.compute_odometry_information_matrix(
-                source.rgbd_t().depth, target.rgbd_t().depth, source.K_t(), res.transformation,
-                self.information_dist_m, 1.0, self.depth_max).numpy().astype(np.float64)
+                sd, td, sK, res.transformation, self.information_dist_m, 1.0, self.depth_max).numpy().astype(np.float64)
         return RelativePose(T, True, fitness, info)

@@ -182,6 +182,10 @@ class FrameToFrameSource(PoseSource):
         criteria: LossCriteria (or a dict of its fields).
     """
 
+    #: False while `track` runs: its loop never reads RelativePose.information, so backends
+    #: may skip computing it (rgbd does); `register`/`estimate` callers (posegraph) get it.
+    _information_needed: bool = True
+
     def __init__(self, downsample: int = 1, depth_max: float = 3.0, constant_velocity: bool = True,
                  criteria: Optional[LossCriteria | dict] = None):
         if int(downsample) < 1:
@@ -232,6 +236,13 @@ class FrameToFrameSource(PoseSource):
         return self.register(self.prepare(frame_a), self.prepare(frame_b), init_T_b_a)
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
+        self._information_needed = False
+        try:
+            return self._track(sequence, progress)
+        finally:
+            self._information_needed = True
+
+    def _track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         from tqdm import tqdm
 
         self._reset()

@@ -100,3 +100,21 @@ def test_compare_tiny(tmp_path, tiny_ckpt):
     assert (tmp_path / "report.md").read_text().startswith("# MVSS comparison")
     assert (tmp_path / "f_per_row.png").is_file() and (tmp_path / "gap_sweep.png").is_file()
     assert "Table II" in (tmp_path / "report.md").read_text()
+
+
+def test_adapt_pose_option_reaches_the_pose_provider(tmp_path, tiny_ckpt, capsys):
+    from mvss_geo.datasets.graspnet_writer import write_dataset
+    from mvss_geo.synth import SynthConfig
+
+    write_dataset(tmp_path / "data", SynthConfig.for_domain("target"), scenes=1, frames=6, split="adapt", size=(64, 48))
+    scene = str(tmp_path / "data" / "scenes" / "scene_0000")
+    base = ["adapt", scene, "--weights", tiny_ckpt, "--gap", "2", "--max-pairs", "1", "--no-progress"]
+    # an unknown key -> exit 1, the error names the key (gt takes none; a backend rejects what it lacks)
+    assert main(base + ["--pose", "gt", "-o", "foo=1", "--out", str(tmp_path / "a")]) == 1
+    assert "foo" in capsys.readouterr().err
+    assert main(base + ["--pose", "rgbd", "--pose-option", "nosuchkey=2", "--out", str(tmp_path / "b")]) == 1
+    assert "nosuchkey" in capsys.readouterr().err
+    # a known key is parsed (int) and passed to the backend, and saved with the run's config
+    out = tmp_path / "c"
+    assert main(base + ["--pose", "rgbd", "-o", "downsample=2", "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["pose_options"] == {"downsample": 2}

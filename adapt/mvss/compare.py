@@ -13,7 +13,6 @@ is saved to OUT/rows/NAME.json, so an interrupted compare resumes where it stopp
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import logging

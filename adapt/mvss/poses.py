@@ -108,7 +108,12 @@ class TrackedPairPoses(PairPoses):
 
         self.name = name
         self.options = dict(options or {})
-        self.source = create(name, **self.options)
+        try:
+            self.source = create(name, **self.options)
+        except TypeError as e:  # the backend's constructor rejects a keyword: name it as a config error
+            if "unexpected keyword argument" not in str(e):
+                raise
+            raise ConfigError(f"pose options of {name!r}: {e}; accepted: {_accepted_options(name)}") from e
         self.check = check
         self.max_translation_m = max_translation_m
         self.max_rotation_rad = max_rotation_rad
@@ -165,9 +170,27 @@ def load_trajectory(path: Path) -> Trajectory:
                           [str(s) for s in z["reasons"]], [], z["ms_per_frame"])
 
 
+def _accepted_options(name: str) -> str:
+    """The keyword parameters of backend `name`'s constructor, for error messages."""
+    import inspect
+
+    from odometry import registry
+
+    cls = getattr(registry, "_REGISTRY", {}).get(name)
+    if cls is None:
+        return "?"
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):
+        return "?"
+    return ", ".join(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)) or "none"
+
+
 def build_pair_poses(name: str, check: str = "trajectory", options: Optional[dict] = None, **kwargs) -> PairPoses:
     """The provider for `--pose NAME`."""
     if name == "gt":
+        if options:
+            raise ConfigError(f"--pose gt takes no pose options, got {sorted(options)}")
         return GTPairPoses()
     if name == "sfm":
         from adapt.mvss.sfm import SfMPairPoses

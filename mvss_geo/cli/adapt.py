@@ -12,6 +12,11 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--pose", default="posegraph", help=f"pose source: {' | '.join(POSES)} (or any odometry backend)")
     g.add_argument("--pose-check", choices=("trajectory", "fb"), default="trajectory",
                    help="pair validity: the trajectory's own flags, or the paper's forward-backward re-registration")
+    g.add_argument("-o", "--pose-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="option of the pose source (AdaptConfig.pose_options), repeatable; values parsed as JSON "
+                        "(int, float, true/false, lists), else text, as `odometry run -o`. E.g. --pose sfm "
+                        "-o weights=pose.pt -o pretrain_steps=300, or --pose rgbd -o downsample=2; "
+                        "an unknown key is an error naming it")
     g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
     g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
     g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
@@ -46,6 +51,10 @@ def config_from_args(args: argparse.Namespace, **extra):
         kw["table_prior"] = True
     if getattr(args, "pl_merge_dist", None) is not None:
         kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
+    if getattr(args, "pose_option", None):
+        from mvss_geo.command_line import parse_key_values
+
+        kw["pose_options"] = parse_key_values(args.pose_option, "--pose-option")
     kw.update(extra)
     return AdaptConfig(**kw)
 

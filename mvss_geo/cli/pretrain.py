@@ -53,17 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _samples(args: argparse.Namespace):
     from adapt.train_seg import SegSamples, dataset_samples, render_samples
+    from mvss_geo.command_line import parse_key_values
     from mvss_geo.errors import ConfigError
 
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set {item!r}: expected KEY=JSON")
-        try:
-            overrides[key] = json.loads(value)
-        except ValueError:
-            overrides[key] = value
+    overrides = parse_key_values(args.set, "--set")
     if args.data:
         split = args.split or ("train" if args.domain == "pretrain" else "adapt")
         key = {"data": str(Path(args.data).resolve()), "split": split, "every": args.every, "size": list(args.size)}

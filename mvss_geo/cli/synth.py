@@ -29,6 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def build_config(args: argparse.Namespace):
+    from mvss_geo.command_line import parse_key_values
     from mvss_geo.errors import ConfigError
     from mvss_geo.synth import SynthConfig
 
@@ -40,14 +41,7 @@ def build_config(args: argparse.Namespace):
         except (OSError, ValueError) as exc:
             raise ConfigError(f"{args.config}: cannot read the config: {exc}") from None
         over.pop("domain", None)
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
-        try:
-            over[key] = json.loads(value)
-        except ValueError:
-            over[key] = value
+    over.update(parse_key_values(args.set, "--set"))
     if args.families:
         over["families"] = [f.strip() for f in args.families.split(",") if f.strip()]
     if args.no_textures:
