@@ -32,8 +32,7 @@ SHARED = Path(os.environ.get("MVSS_SHARED_DATA", ROOT.parent / "shared" / "data"
 BACKENDS = {
     "baseline": ("rgbd", {"criteria_iterations": [10, 5, 3], "constant_velocity": False, "information": False}),
     "rgbd": ("rgbd", {}),
-    "rgbd-320": ("rgbd", {"downsample": 2, "criteria_iterations": [6, 6, 5]}),  # = posegraph's front end
-    "rgbd-320-20": ("rgbd", {"downsample": 2}),  # rgbd's default iterations (20, 10, 5) at 320x240
+    "rgbd-320": ("rgbd", {"downsample": 2}),
     "rgbd-intensity": ("rgbd", {"method": "Intensity"}),
     "icp": ("icp", {}),
     "icp-local": ("icp", {"local_model": True}),

@@ -30,17 +30,14 @@ from odometry.tracking import FrameToFrameSource, TrajectoryBuilder, initial_pos
 
 log = logging.getLogger(__name__)
 
-#: consecutive edges at 320x240 with fewer coarse-level iterations than rgbd's (20, 10, 5)
-#: (coarsest first): the coarse iterations are mostly per-call overhead; kitchen 0-149
-#: posegraph 1.61 cm against 1.63 cm, rgbd-320 alone 2.02-2.04 against 2.13 cm.
-FRONTEND_ITERATIONS = (6, 6, 5)
-DEFAULT_FRONTEND = {"downsample": 2, "criteria_iterations": FRONTEND_ITERATIONS}
+#: consecutive edges at 320x240 with rgbd's (20, 10, 5) iterations (coarsest first). Fewer
+#: coarse iterations would save ~1/3 of the registration time and kept kitchen 0-149
+#: (posegraph 1.61 cm with (6, 6, 5) against 1.63 cm) but not the tote: 1.64 cm with (6, 6, 5),
+#: 2.06 with (10, 10, 5), 1.11 with (20, 5, 5) against 0.90-0.96 cm.
+DEFAULT_FRONTEND = {"downsample": 2}
 #: keyframe edges at full resolution: measured on 7-Scenes 0-299, 2.4 cm against 2.8 cm with
 #: 320x240 keyframe edges, for 1/keyframe_every of a full-resolution registration per frame.
 DEFAULT_KEYFRAME_FRONTEND = {"downsample": 1}
-#: keyframe edges span keyframe_every frames (larger motions): with the default rgbd front end
-#: they keep rgbd's full (20, 10, 5) iterations (unless keyframe_frontend_options sets them).
-KEYFRAME_ITERATIONS = (20, 10, 5)
 
 
 @register("posegraph")
@@ -49,8 +46,7 @@ class PoseGraph(PoseSource):
 
     Args:
         frontend: name of a FrameToFrameSource backend ("rgbd", "icp").
-        frontend_options: its options (default for rgbd: downsample=2, i.e. 320x240 for VGA input,
-            criteria_iterations (6, 6, 5); the keyframe edges then keep (20, 10, 5)).
+        frontend_options: its options (default for rgbd: downsample=2, i.e. 320x240 for VGA input).
         keyframe_every: a keyframe every k frames.
         keyframe_window: a new keyframe is registered against this many previous keyframes
             (edges k, 2k, ... frames long: they bound the drift of the consecutive chain).
@@ -86,8 +82,6 @@ class PoseGraph(PoseSource):
             raise ConfigError(f"posegraph: front end {frontend!r} is not a pairwise (frame-to-frame) backend")
         self.kf_frontend = self.frontend
         kf_opts = {**opts, **(keyframe_frontend_options or {})}
-        if frontend == "rgbd" and frontend_options is None and "criteria_iterations" not in (keyframe_frontend_options or {}):
-            kf_opts["criteria_iterations"] = KEYFRAME_ITERATIONS
         if kf_opts != opts:
             self.kf_frontend = create(frontend, **kf_opts)
         if keyframe_every < 2:

@@ -20,12 +20,11 @@ class RGBDOdometry(FrameToFrameSource):
 
     Args:
         method: "Hybrid" (depth + intensity), "Intensity" or "PointToPlane".
-        criteria_iterations: iterations per pyramid level, COARSEST FIRST (Open3D uses
-            criteria[n_levels - 1 - level]; measured: 20 iterations on the first entry cost
-            ~1/4 of those on the last). Open3D's default (10, 5, 3) stops early at the finest
-            level: the path comes out ~5 % short (REFERENCE 6). `posegraph` runs its consecutive
-            front end with (6, 6, 5) (same accuracy there, ~1/3 less time); the Intensity
-            method needs the coarse iterations for larger motions (tests/test_odometry_pairs.py).
+        criteria_iterations: iterations per pyramid level, COARSEST FIRST (measured at
+            320x240: 20 iterations on the first entry cost ~1/4 of 20 on the last). Open3D's default (10, 5, 3) stops early at the finest
+            level: the path comes out ~5 % short (REFERENCE 6). Fewer coarse iterations, e.g.
+            (6, 6, 5), cost ~1/3 less but broke the Intensity pair test and `posegraph` on the
+            tote (1.6 against 0.9 cm): not used.
         downsample: run at 1/downsample resolution (K scaled); 2 = 320x240 for VGA input.
         depth_max: clip depth beyond this (m).
         depth_outlier_trunc, depth_huber_delta, intensity_huber_delta: Open3D loss parameters.
