@@ -78,6 +78,19 @@ def _batched(emb: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, tor
     return emb, labels
 
 
+def _mean_over_images(emb, labels, max_pixels, generator, per_image) -> torch.Tensor:
+    """Mean of `per_image(samples, mu)` over the images of a batch that have at least one cluster."""
+    emb, labels = _batched(emb, labels)
+    losses = []
+    for b in range(emb.shape[0]):
+        samples, mu = cluster_means(emb[b], labels[b], max_pixels, generator)
+        if samples:
+            losses.append(per_image(samples, mu))
+    if not losses:
+        return 0.0 * emb.sum()
+    return torch.stack(losses).mean()
+
+
 def intra_cluster_loss(
     emb: torch.Tensor,
     labels: torch.Tensor,
@@ -97,15 +110,7 @@ def intra_cluster_loss(
     Returns:
         scalar tensor, mean over images with at least one cluster.
     """
-    emb, labels = _batched(emb, labels)
-    losses = []
-    for b in range(emb.shape[0]):
-        samples, mu = cluster_means(emb[b], labels[b], max_pixels, generator)
-        if samples:
-            losses.append(_intra_one(samples, mu, alpha))
-    if not losses:
-        return 0.0 * emb.sum()
-    return torch.stack(losses).mean()
+    return _mean_over_images(emb, labels, max_pixels, generator, lambda samples, mu: _intra_one(samples, mu, alpha))
 
 
 def inter_cluster_loss(
@@ -119,15 +124,7 @@ def inter_cluster_loss(
 
     Same shapes and sampling as `intra_cluster_loss`; images with fewer than two clusters give 0.
     """
-    emb, labels = _batched(emb, labels)
-    losses = []
-    for b in range(emb.shape[0]):
-        samples, mu = cluster_means(emb[b], labels[b], max_pixels, generator)
-        if samples:
-            losses.append(_inter_one(mu, delta))
-    if not losses:
-        return 0.0 * emb.sum()
-    return torch.stack(losses).mean()
+    return _mean_over_images(emb, labels, max_pixels, generator, lambda samples, mu: _inter_one(mu, delta))
 
 
 def ucn_losses(
