@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from mvss_geo.datasets import SubsetSequence
-from mvss_geo.errors import ConfigError, TrajectoryError
+from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDSequence
 from mvss_geo.metrics.trajectory import ate
 from adapt.pose.baselines import ConstantVelocityPoseSource, IdentityPoseSource
@@ -33,23 +33,13 @@ log = logging.getLogger(__name__)
 def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
     """SE(3)-aligned ATE RMSE (metres) of poses in correspondence with the sequence's ground truth.
 
-    mvss_geo.metrics.ate (like evo) refuses degenerate estimates (all positions equal, as the
-    identity baseline's, or collinear). The SE(3)-aligned minimum still exists there (the
-    rotation is merely not unique), so it is computed directly by an SVD without that check.
+    Stationary estimates (the identity baseline) are scored too: mvss_geo.metrics aligns them by
+    their centroid.
     """
     gt = sequence.gt_poses
     if gt is None:
         raise ConfigError(f"{sequence.name or sequence.path}: no ground-truth poses to compute ATE against")
-    try:
-        return float(ate(gt, T_world_cam, align="se3").stats.rmse)
-    except TrajectoryError:
-        ok = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1) & np.all(np.isfinite(T_world_cam.reshape(len(gt), -1)), axis=1)
-        y, x = gt[ok, :3, 3], T_world_cam[ok, :3, 3]
-        xc, yc = x - x.mean(0), y - y.mean(0)
-        U, _, Vt = np.linalg.svd(yc.T @ xc)
-        S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0])
-        err = yc - xc @ (U @ S @ Vt).T
-        return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
+    return float(ate(gt, T_world_cam, align="se3").stats.rmse)
 
 
 def pose_curve(
