@@ -382,8 +382,11 @@ def dataset_samples(root: Union[str, Path], split: str, size: tuple[int, int] = 
     return SegSamples.from_frames(iter_frames(split_sequences(root, split), every, max_frames), size)
 
 
-#: clustering options tried by `tune_clustering` (UCN's kappa 20 / merge 0.04 first: it wins ties)
-TUNE_GRID = [{"kappa": k, "merge_dist": m} for k in (20.0, 15.0, 10.0) for m in (0.04, 0.1)]
+#: clustering options tried by `tune_clustering` (UCN's kappa 20 / merge 0.04 / 80 % valid depth first: it wins
+#: ties). The valid-depth share matters on sensor-like depth: a dark or shiny object loses much of its depth, and
+#: UCN's 80 % rule then drops it as background.
+TUNE_GRID = [{"kappa": k, "merge_dist": m, "min_valid_fraction": v}
+             for v in (0.8, 0.5) for k in (20.0, 15.0, 10.0) for m in (0.04, 0.1)]
 
 
 def tune_clustering(segmenter, frames: Iterable[RGBDFrame], grid: Optional[list[dict]] = None) -> tuple[dict, list]:

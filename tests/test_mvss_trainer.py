@@ -161,3 +161,20 @@ def test_geometric_provider_skips_pairs_over_unreliable_frames(scene, pretrained
     res = adapt([scene], _segmenter(pretrained), cfg.replace(pose_check="fb", max_pairs_per_sequence=2),
                 out_dir=tmp_path / "b")
     assert FakeGT.calls == 4 and res.skipped_pose == 0  # forward + backward for each of the 2 pairs
+
+
+def test_geometric_pseudo_labels_train_on_the_views_own_depth_segments(scene, pretrained, tmp_path):
+    from adapt.mvss.pseudo import geometric_pseudo_labels
+
+    frame = scene.frames[0]
+    batch = frames_to_batch([frame], SIZE)
+    lab = geometric_pseudo_labels(batch["xyz"][0, 2].numpy(), batch["K"][0])
+    assert lab.shape == (SIZE[1], SIZE[0]) and lab.max() >= 1      # the rendered objects stand on the table
+    assert set(lab[batch["valid"][0].numpy() == 0].tolist()) <= {0}  # no depth, no object
+    seg = _segmenter(pretrained)
+    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=2, dense_anchors=16, dense_negatives=16,
+                      pseudo_labels="geometric")
+    res = adapt([scene], seg, cfg, out_dir=tmp_path)
+    assert res.trained >= 1 and all(r["matched"] >= 1 for r in read_log(tmp_path / "log.jsonl") if r["losses"])
+    with pytest.raises(ConfigError, match="pseudo_labels"):
+        AdaptConfig(pseudo_labels="oracle")

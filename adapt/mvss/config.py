@@ -8,6 +8,10 @@ from typing import Any, Optional
 from mvss_geo.errors import ConfigError
 
 
+#: where the pseudo-labels of each view come from (see AdaptConfig.pseudo_labels)
+PSEUDO_LABEL_SOURCES = ("network", "geometric")
+
+
 @dataclass
 class AdaptConfig:
     """Every knob of `adapt.mvss.trainer.adapt` (defaults: the paper, section IV-B, unless noted)."""
@@ -23,6 +27,8 @@ class AdaptConfig:
     stride: int = 1
     max_pairs_per_sequence: Optional[int] = None
     # --- pseudo-labels
+    pseudo_labels: str = "network"     # network (paper: mean shift of the current embeddings) | geometric (plane + 3D
+                                       # clustering of each view's depth, adapt/mvss/pseudo.py; not in the paper)
     pseudo_label_clustering: dict = field(default_factory=dict)  # mean-shift overrides for the pseudo-labels only
     table_prior: bool = False          # segments lying mostly on the dominant plane -> background (adapt/mvss/pseudo.py)
     # --- association
@@ -55,6 +61,9 @@ class AdaptConfig:
             raise ConfigError(f"adapt config: gap ({self.gap}) and stride ({self.stride}) must be >= 1")
         if self.iou_direction not in ("both", "rt", "tr", "min"):
             raise ConfigError(f"adapt config: iou_direction must be both|rt|tr|min, got {self.iou_direction!r}")
+        if self.pseudo_labels not in PSEUDO_LABEL_SOURCES:
+            raise ConfigError(f"adapt config: pseudo_labels must be one of {list(PSEUDO_LABEL_SOURCES)}, "
+                              f"got {self.pseudo_labels!r}")
         if self.pose_check not in ("trajectory", "fb"):
             raise ConfigError(f"adapt config: pose_check must be trajectory|fb, got {self.pose_check!r}")
         if not self.lr > 0:

@@ -1,4 +1,10 @@
-"""Optional label-free clean-up of the pseudo-labels: the table-plane prior.
+"""Label-free alternatives and clean-ups of the pseudo-labels: geometric pseudo-labels and the table-plane prior.
+
+`geometric_pseudo_labels` replaces the network's clusters by the purely geometric
+segmentation of the view's own depth (RANSAC table plane removed, the rest split
+into 3D-connected components, `mvss_geo.geometric_segmenter`); everything else of
+MVSS (reprojection, association, losses) is unchanged. Not in the paper: it is the
+classical-geometry variant's label-free teacher, measured in docs/adaptation.md.
 
 The pretrained network splits the (textured) table of the target domain into
 several clusters; only the largest becomes background, the other table pieces
@@ -14,6 +20,16 @@ import numpy as np
 
 from mvss_geo.geometric_segmenter import GeometricSegmenter
 from mvss_geo.geometry import backproject
+
+
+def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
+                            min_points_at_320x240: int = 40) -> np.ndarray:
+    """H x W pseudo-labels (0 background, 1..N) of one view at the depth image's own resolution."""
+    h, w = depth_m.shape
+    min_points = max(5, int(round(min_points_at_320x240 * h * w / (320 * 240))))
+    seg = GeometricSegmenter(stride=1, min_points=min_points, seed=seed)
+    return seg.segment_small(np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32),
+                             np.asarray(K, dtype=np.float64)).astype(np.int64)
 
 
 def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,

@@ -160,10 +160,16 @@ class MVSSTrainer:
             with timer("forward"):
                 emb = self.network(torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]]))
             with timer("clustering"):
-                opts = {**self.segmenter.clustering.to_dict(), **cfg.pseudo_label_clustering}
-                opts.pop("seed", None)
-                lab = [mean_shift_cluster(emb[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
-                       for i, x in enumerate((x_r, x_t))]
+                if cfg.pseudo_labels == "geometric":
+                    from adapt.mvss.pseudo import geometric_pseudo_labels
+
+                    lab = [geometric_pseudo_labels(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
+                           for i, x in enumerate((x_r, x_t))]
+                else:
+                    opts = {**self.segmenter.clustering.to_dict(), **cfg.pseudo_label_clustering}
+                    opts.pop("seed", None)
+                    lab = [mean_shift_cluster(emb[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
+                           for i, x in enumerate((x_r, x_t))]
                 if cfg.table_prior:
                     from adapt.mvss.pseudo import table_prior
 

@@ -30,6 +30,9 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="mean-shift merge distance for the pseudo-labels only (default: the checkpoint's)")
     g.add_argument("--table-prior", action="store_true",
                    help="pseudo-label segments lying mostly on the dominant (table) plane become background")
+    g.add_argument("--pseudo-labels", choices=("network", "geometric"), default="network",
+                   help="pseudo-labels of each view: the network's own mean-shift clusters (paper) or the "
+                        "geometric segmentation of its depth (table plane + 3D clustering; not in the paper)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
@@ -49,6 +52,8 @@ def config_from_args(args: argparse.Namespace, **extra):
         kw["w_intra"] = 0.0
     if getattr(args, "table_prior", False):
         kw["table_prior"] = True
+    if getattr(args, "pseudo_labels", "network") != "network":
+        kw["pseudo_labels"] = args.pseudo_labels
     if getattr(args, "pl_merge_dist", None) is not None:
         kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
     if getattr(args, "pose_option", None):

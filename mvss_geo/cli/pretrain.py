@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="checkpoint (with training state, for --resume)")
     p.add_argument("--resume", action="store_true", help="continue from --out")
     p.add_argument("--export", help="also write the weights alone (small, shippable) here at the end")
-    p.add_argument("--tune-on", metavar="ROOT", help="after training, pick kappa / merge distance of the mean shift "
+    p.add_argument("--tune-on", metavar="ROOT", help="after training, pick kappa / merge distance / valid-depth share of the mean shift "
                    "by Overlap F on this labelled root (use the training domain, not the evaluation split)")
     p.add_argument("--tune-split", default="all", help="split of --tune-on")
     p.add_argument("--tune-every", type=int, default=1, help="every N-th frame of --tune-on scenes")
@@ -112,10 +112,11 @@ def run(args: argparse.Namespace) -> int:
         frames = list(iter_frames(split_sequences(args.tune_on, args.tune_split), args.tune_every))
         best, table = tune_clustering(seg, frames)
         for opts, f, bf in table:
-            print(f"  kappa {opts['kappa']:g} merge {opts['merge_dist']:g}: Overlap F {100 * f:.1f}, "
-                  f"Boundary F {100 * bf:.1f}")
+            print(f"  kappa {opts['kappa']:g} merge {opts['merge_dist']:g} valid {opts['min_valid_fraction']:g}: "
+                  f"Overlap F {100 * f:.1f}, Boundary F {100 * bf:.1f}")
         print(f"clustering chosen on {args.tune_on} ({args.tune_split}, {len(frames)} frames): "
-              f"kappa {best['kappa']:g}, merge_dist {best['merge_dist']:g}")
+              f"kappa {best['kappa']:g}, merge_dist {best['merge_dist']:g}, "
+              f"min_valid_fraction {best['min_valid_fraction']:g}")
         set_checkpoint_clustering(args.out, best, note={"clustering_tuned_on": {
             "root": str(args.tune_on), "split": args.tune_split, "every": args.tune_every, "frames": len(frames)}})
     if args.export:
