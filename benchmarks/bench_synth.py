@@ -1,9 +1,10 @@
 """Speed of the synthetic generator: median ms/frame for render, and for render + write (GraspNet layout).
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_synth.py --frames 24 --domain target --png-level 1
+    OMP_NUM_THREADS=1 python benchmarks/bench_synth.py --frames 24 --domain both
 
-Ray casting runs with one thread. Both wall-clock and process CPU time are reported, with
-the load average: on a shared machine the CPU time is the steadier of the two.
+Ray casting and OpenCV run with one thread (--cv-threads). Both wall-clock and process CPU
+time are reported, with the load average: on a shared machine the CPU time is the steadier of
+the two. PNG level 1 is the writer's default (mvss_geo/synth/png.py for noisy colour and depth).
 """
 from __future__ import annotations
 
@@ -94,11 +95,16 @@ def main() -> None:
     p.add_argument("--png-level", type=int, default=1)
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--geometry", action="store_true", help="also report the multi-view label agreement")
+    p.add_argument("--cv-threads", type=int, default=1,
+                   help="OpenCV worker threads (cv2.setNumThreads; 1: everything on one core, as write_dataset runs)")
     args = p.parse_args()
+    import cv2
+    cv2.setNumThreads(args.cv_threads)
     load0 = os.getloadavg()[0]
     domains = ["target", "pretrain"] if args.domain == "both" else [args.domain]
     print(f"{args.width}x{args.height}, {args.frames} frames, PNG level {args.png_level}, "
-          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, {os.cpu_count()} CPUs, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, OpenCV threads {cv2.getNumThreads()}, "
+          f"{os.cpu_count()} CPUs, "
           f"load average {load0:.1f} at start; reference kernel {reference_kernel_ms():.2f} ms cpu")
     print(f"{'domain':9s} {'init s':>7s} {'render ms (cpu)':>16s} {'render+write ms (cpu)':>22s} "
           f"{'fps wall (cpu)':>15s} {'MB/frame':>9s}")

@@ -131,6 +131,14 @@ def test_adaptive_ray_casting_matches_full():
         assert (np.abs(full.t[hit] - fast.t[hit]) < 1e-4).mean() > 0.999
         # normals may differ on pixels exactly on an edge between two triangles
         assert (np.abs(full.n_dot_d - fast.n_dot_d)[hit] > 1e-3).mean() < 1e-2
+    # the renderer's form: planar directions, no per-pixel normals, n . light: the same hits
+    light = np.array([0.3, -0.2, 0.9], np.float32) / np.linalg.norm([0.3, -0.2, 0.9])
+    ref = cast_adaptive(r._rc, o, dirs, levels=2)
+    fast = cast_adaptive(r._rc, o, np.ascontiguousarray(np.moveaxis(dirs, -1, 0)), levels=2, light=light,
+                         normals=False, planar=True)
+    assert fast.normal is None and np.array_equal(fast.gid, ref.gid)
+    assert np.array_equal(fast.t, ref.t) and np.array_equal(fast.n_dot_d, ref.n_dot_d)
+    assert np.allclose(fast.n_dot_l, ref.normal @ light, atol=1e-6)
 
 
 def test_config_rejects_unknown_and_bad_options():
@@ -143,3 +151,19 @@ def test_config_rejects_unknown_and_bad_options():
     cfg = TARGET.replace(textures=False, holes=[0, 0])
     assert cfg.holes == (0, 0) and not cfg.textures and cfg.digest() != TARGET.digest()
     assert SynthConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_table_lookup_by_warp_matches_per_hit_lookup():
+    """The renderer looks the baked table texture up for all pixels by a perspective warp; the same texels
+    as looking up each hit point (all but texel-boundary ties)."""
+    r = SceneRenderer(sample_scene(TARGET, 6), TARGET, *SIZE)
+    T = render_scene(TARGET, 6, frames=1, size=SIZE)[0].T_world_cam
+    R, o = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+    dirs = r._world_dirs(R)
+    hits = cast_adaptive(r._rc, o, dirs, planar=True, normals=False)
+    g = np.minimum(hits.gid.reshape(-1), len(r.instance_of_geometry) - 1).astype(np.intp)
+    t = np.where(np.isfinite(hits.t), hits.t, 0).reshape(-1)
+    ref = r.materials.albedo(g, o, dirs.reshape(3, -1), t, planar=True)
+    warp = r.materials.albedo(g, o, dirs.reshape(3, -1), t, planar=True, camera=(R.astype(np.float64) @ r._K_inv, *SIZE))
+    assert (g == 0).mean() > 0.2  # the table is in view
+    assert (np.abs(ref - warp).max(axis=1) > 1e-3).mean() < 0.01

@@ -28,6 +28,7 @@ from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.geometry import se3_inv
 from mvss_geo.io_utils import atomic_save_npy, atomic_write_json
 from mvss_geo.synth.config import SynthConfig
+from mvss_geo.synth.png import encode_png
 from mvss_geo.synth.renderer import Render, render_scene_iter
 
 log = logging.getLogger(__name__)
@@ -37,7 +38,7 @@ SPLITS = {"target": {"adapt": 0, "heldout": 100}, "pretrain": {"train": 0}}
 PNG_LEVEL = 1
 CAMERA = "kinect"
 #: bumped when the same seed and config render different images; recorded with every scene
-GENERATOR_VERSION = 4
+GENERATOR_VERSION = 5
 
 
 def scene_seed(seed: int, domain: str, scene_id: int) -> int:
@@ -64,42 +65,54 @@ def split_of(domain: str, scene_id: int) -> str:
     return "heldout" if domain == "target" and scene_id >= 100 else ("adapt" if domain == "target" else "train")
 
 
-#: fast zlib settings at level 1 per image kind: run-length matching on Sub-filtered colour and depth,
-#: Up-filtered labels (measured on 640x480 target frames: 1.4-1.8x faster than zlib's default
-#: strategy with adaptive filters, and 5-8 % smaller; on flat pretrain frames 2.5x faster, up to 1.4x larger)
-_RLE = [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE, cv2.IMWRITE_PNG_FILTER]
-_FAST_PNG = {"rgb": _RLE + [cv2.IMWRITE_PNG_FILTER_SUB], "depth": _RLE + [cv2.IMWRITE_PNG_FILTER_SUB],
-             "label": _RLE + [cv2.IMWRITE_PNG_FILTER_UP]}
+def _write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary name, then rename (atomic against interruption; no fsync per frame:
+    the scene's COMPLETE marker is written after an os.sync, see write_scene)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
 
 
 def _png(path: Path, image: np.ndarray, level: int, kind: str) -> None:
-    """PNG written to a temporary name, then renamed (atomic against interruption; no fsync per frame:
-    the scene's COMPLETE marker is written after an os.sync, see write_scene)."""
-    params = [cv2.IMWRITE_PNG_COMPRESSION, level]
-    if level == 0:  # stored: skip the row filters too, they only help compression
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-    elif level == 1:
-        params += _FAST_PNG[kind]
-    ok, enc = cv2.imencode(".png", image, params)
-    if not ok:
-        raise DataError(f"{path}: cannot encode {image.dtype} image of shape {image.shape}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(enc.tobytes())
-    os.replace(tmp, path)
+    """PNG of `image` (colour in RGB order) at zlib `level`.
+
+    Level 1 (the default): `mvss_geo.synth.png.encode_png`. Colour and depth are Sub-filtered and,
+    when they carry sensor noise (which string matching cannot exploit), Huffman-coded by the
+    vectorised encoder there (1.7-2x faster than libpng + zlib level 1; colour the same size,
+    depth 6 % larger); flat images (noise-free renders) and labels use zlib level 1 with run-length matching
+    (labels Up-filtered). Level 0: stored, no filters (fastest, about 2x larger). Other levels:
+    libpng + zlib at that level.
+    """
+    if level == 1:
+        data = encode_png(image, "rle" if kind == "label" else "auto", "up" if kind == "label" else "sub")
+    else:
+        params = [cv2.IMWRITE_PNG_COMPRESSION, level]
+        if level == 0:  # stored: skip the row filters too, they only help compression
+            params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+        if image.ndim == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        ok, enc = cv2.imencode(".png", image, params)
+        if not ok:
+            raise DataError(f"{path}: cannot encode {image.dtype} image of shape {image.shape}")
+        data = enc.data
+    _write_bytes(path, data)
 
 
 def write_frame(folder: Path, index: int, render: Render, png_level: int = PNG_LEVEL) -> None:
     """rgb/, depth/ (uint16 mm, 0 = missing) and label/ (uint8, or uint16 above 255 objects) PNGs of one frame.
 
-    png_level: zlib level of rgb and depth (0 = stored: fastest, about 2x larger); labels always use 1.
+    png_level: 1 (default, see _png), 0 = stored (fastest, about 2x larger), or a zlib level for
+    rgb and depth; labels always use level 1.
     """
     name = f"{index:04d}.png"
     for sub in ("rgb", "depth", "label"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
-    _png(folder / "rgb" / name, np.ascontiguousarray(render.rgb[..., ::-1]), png_level, "rgb")
-    depth_mm = np.clip(np.rint(render.depth_m * 1000.0), 0, 65535).astype(np.uint16)
-    _png(folder / "depth" / name, depth_mm, png_level, "depth")
+    _png(folder / "rgb" / name, render.rgb, png_level, "rgb")
+    depth_mm = np.rint(render.depth_m * np.float32(1000.0))
+    np.clip(depth_mm, 0, 65535, out=depth_mm)
+    # big-endian (PNG's byte order) straight from the float image when encode_png writes it
+    _png(folder / "depth" / name, depth_mm.astype(">u2" if png_level == 1 else np.uint16), png_level, "depth")
     labels = render.labels
     _png(folder / "label" / name, labels.astype(np.uint8 if labels.max() < 256 else np.uint16), 1, "label")
 

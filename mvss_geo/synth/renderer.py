@@ -19,10 +19,10 @@ from mvss_geo.errors import ConfigError
 from mvss_geo.frame import InMemorySequence, RGBDFrame
 from mvss_geo.synth.camera import camera_path, intrinsics, random_views
 from mvss_geo.synth.config import SynthConfig
-from mvss_geo.synth.raycast import INVALID_ID, cast_adaptive, cast_full
+from mvss_geo.synth.raycast import INVALID_ID, cast_adaptive
 from mvss_geo.synth.scene import FLOOR_DEPTH_M, Scene, sample_scene
 from mvss_geo.synth.sensor import noise_bank, sensor_colour, sensor_depth
-from mvss_geo.synth.textures import FLAT, Material, MaterialTable, shade
+from mvss_geo.synth.textures import FLAT, Material, MaterialTable, lambert
 
 log = logging.getLogger(__name__)
 
@@ -95,10 +95,21 @@ class SceneRenderer:
             self.materials.bake(1, (-2.5, 2.5), (-2.5, 2.5), -FLOOR_DEPTH_M, 4 * texel)
         log.debug("scene %d: %d objects, %d meshes, %dx%d, ray levels %d", scene.seed, len(scene.objects),
                   len(instances) - 1, width, height, self.ray_levels)
-        u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-        self._dirs_cam = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
-                                   np.ones_like(u)], axis=-1).reshape(-1, 3).astype(np.float32)
-        self._dir_norm = np.linalg.norm(self._dirs_cam, axis=1)  # the same after any rotation
+        # colours are stored premultiplied by the light colour x 255 (linear in them: shading then only
+        # multiplies by the Lambert intensity); rays that hit nothing keep the unlit background
+        n_rows = len(materials)
+        self._tint = np.asarray(scene.lighting.rgb, dtype=np.float32) * np.float32(255.0)
+        self.materials.scale_colours(self._tint, np.arange(n_rows - 1))
+        self.materials.scale_colours(np.full(3, 255.0, np.float32), [n_rows - 1])
+        #: luminance weights on the premultiplied colours (the IR return depends on the material only)
+        self._lum = (np.array([0.299, 0.587, 0.114], dtype=np.float32) / self._tint).astype(np.float32)
+        # camera ray directions (unit z): x and y per column and row
+        self._x_cam = ((np.arange(width, dtype=np.float32) - self.K[0, 2]) / self.K[0, 0]).astype(np.float32)
+        self._y_cam = ((np.arange(height, dtype=np.float32) - self.K[1, 2]) / self.K[1, 1]).astype(np.float32)
+        self._K_inv = np.linalg.inv(np.asarray(self.K, dtype=np.float64))
+        u, v = np.meshgrid(self._x_cam, self._y_cam)
+        self._dirs_cam = np.stack([u, v, np.ones_like(u)], axis=-1).reshape(-1, 3).astype(np.float32)
+        self._dir_norm = np.linalg.norm(self._dirs_cam, axis=1).reshape(height, width)  # the same after any rotation
         # sensor noise images of the scene; each frame takes random windows of them (see sensor.py)
         self._colour_bank = self._depth_bank = None
         if config.sensor:
@@ -115,35 +126,43 @@ class SceneRenderer:
         h, w = self.height, self.width
         R = np.asarray(T_world_cam[:3, :3], dtype=np.float32)
         origin = np.asarray(T_world_cam[:3, 3], dtype=np.float32)
-        dirs = self._dirs_cam @ R.T
-        if self.ray_levels > 0:
-            hits = cast_adaptive(self._rc, origin, dirs.reshape(h, w, 3), self.threads, self.ray_levels)
-        else:
-            hits = cast_full(self._rc, origin, dirs.reshape(h, w, 3), self.threads)
+        dirs = self._world_dirs(R)
+        light = self.scene.lighting
+        hits = cast_adaptive(self._rc, origin, dirs, self.threads, self.ray_levels, light=light.direction,
+                             normals=False, planar=True)
         gid = hits.gid.reshape(-1)
-        g = np.minimum(gid, len(self.instance_of_geometry) - 1).astype(np.int32)
-        missed = gid == INVALID_ID
-        depth = np.where(missed, np.float32(0.0), hits.t.reshape(-1))
-        labels = self.instance_of_geometry.take(g)
-        albedo = self.materials.albedo(g, origin, dirs, depth)
+        missed = np.flatnonzero(gid == INVALID_ID)
+        g = gid.astype(np.intp)  # row ids for gathers; the last row: no hit
+        g[missed] = len(self.instance_of_geometry) - 1
+        depth = hits.t
+        depth.reshape(-1)[missed] = 0.0
+        labels = self.instance_of_geometry.take(g).reshape(h, w)
+        colour = self.materials.albedo(g, origin, dirs.reshape(3, -1), depth.reshape(-1), planar=True,
+                                       camera=(R.astype(np.float64) @ self._K_inv, w, h))  # x light x 255
         use_sensor = self.config.sensor if sensor is None else sensor
         if use_sensor:  # the IR return depends on the material, not on the visible light
-            reflectance = (albedo @ np.array([0.299, 0.587, 0.114], dtype=np.float32)).reshape(h, w)
-        light = self.scene.lighting
-        colour, cos_inc = shade(albedo, hits.normal.reshape(-1, 3), hits.n_dot_d.reshape(-1), self._dir_norm,
-                                light.direction, light.ambient, light.rgb)
-        if missed.any():
-            colour[missed] = self.scene.background_rgb
-        rgb = cv2.convertScaleAbs(colour.reshape(h, w, 3), alpha=255.0)  # rounds and saturates to uint8
-        depth = depth.reshape(h, w)
+            reflectance = cv2.transform(colour.reshape(h, w, 3), self._lum[None, :])
+        intensity = lambert(hits.n_dot_l, hits.n_dot_d, light.ambient)
+        intensity.reshape(-1)[missed] = 1.0  # background: unlit
+        # colour x intensity, rounded and saturated to uint8
+        rgb = cv2.multiply(colour.reshape(h, w, 3), cv2.merge((intensity, intensity, intensity)), dtype=cv2.CV_8U)
         if use_sensor:
             if rng is None:
                 raise ConfigError("SceneRenderer.render: the sensor model needs an rng (e.g. frame_rng(seed, i))")
-            depth_s = sensor_depth(depth, cos_inc.reshape(h, w), reflectance, self.config, rng, self._depth_bank)
+            cos_inc = np.abs(hits.n_dot_d)
+            cos_inc /= self._dir_norm
+            depth_s = sensor_depth(depth, cos_inc, reflectance, self.config, rng, self._depth_bank)
             rgb = sensor_colour(rgb, self.config, rng, self._colour_bank)
         else:
             depth_s = depth
-        return Render(rgb, depth_s, depth, labels.reshape(h, w), np.array(T_world_cam, dtype=np.float64), self.K)
+        return Render(rgb, depth_s, depth, labels, np.array(T_world_cam, dtype=np.float64), self.K)
+
+    def _world_dirs(self, R: np.ndarray) -> np.ndarray:
+        """3 x H x W float32 world ray directions R @ (x, y, 1) of the pixels (planar)."""
+        dirs = np.empty((3, self.height, self.width), dtype=np.float32)
+        for k in range(3):
+            np.add.outer(self._y_cam * R[k, 1] + R[k, 2], self._x_cam * R[k, 0], out=dirs[k])
+        return dirs
 
 
 def frame_rng(scene_seed: int, index: int) -> np.random.Generator:

@@ -15,15 +15,22 @@ from mvss_geo.synth.config import SynthConfig
 
 def depth_edges(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
     """H x W bool: pixels next to a depth discontinuity (either side) or next to a missing value."""
-    d = depth_m
-    tol = threshold_m + 0.03 * d
-    edge = np.zeros(d.shape, dtype=bool)
-    jx = np.abs(d[:, 1:] - d[:, :-1]) > np.minimum(tol[:, 1:], tol[:, :-1])
-    jy = np.abs(d[1:, :] - d[:-1, :]) > np.minimum(tol[1:, :], tol[:-1, :])
-    edge[:, 1:] |= jx
-    edge[:, :-1] |= jx
-    edge[1:, :] |= jy
-    edge[:-1, :] |= jy
+    return _edges_u8(depth_m, threshold_m) > 0
+
+
+def _edges_u8(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
+    """depth_edges as H x W uint8 0 / 255 (OpenCV passes: one per step)."""
+    d = np.ascontiguousarray(depth_m, dtype=np.float32)
+    tol = d * np.float32(0.03)
+    tol += np.float32(threshold_m)
+    edge = np.zeros(d.shape, dtype=np.uint8)
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(0, -1))),
+                 ((slice(1, None), slice(None)), (slice(0, -1), slice(None)))):
+        if d[a].size == 0:
+            continue
+        jump = cv2.compare(cv2.absdiff(d[a], d[b]), cv2.min(tol[a], tol[b]), cv2.CMP_GT)
+        cv2.bitwise_or(edge[a], jump, dst=edge[a])
+        cv2.bitwise_or(edge[b], jump, dst=edge[b])
     return edge
 
 
@@ -60,14 +67,18 @@ def sensor_depth(depth_m: np.ndarray, cos_incidence: np.ndarray, reflectance: np
     sigma = config.depth_noise_base_m + config.depth_noise_z2 * z * z
     normal = rng.standard_normal((h, w), dtype=np.float32) if bank is None else _window(bank, h, w, rng)
     z = z + sigma * normal
-    drop = ~valid | (depth_m < config.range_m[0]) | (depth_m > config.range_m[1])
+    drop = depth_m > config.range_m[1]
+    if config.range_m[0] > 0:  # no depth (0) is below the range too
+        drop |= depth_m < config.range_m[0]
+    else:
+        drop |= ~valid | (depth_m < config.range_m[0])
     if config.edge_dropout > 0:
         # a band of about 3 pixels of the 640-wide sensor: dilated at full size; below half size
         # one pixel is already wider, so fewer of its pixels are dropped
-        edge = depth_edges(depth_m, config.edge_threshold_m)
+        edge = _edges_u8(depth_m, config.edge_threshold_m)
         p_edge = config.edge_dropout
         if scale >= 0.5:
-            edge = cv2.dilate(edge.view(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+            edge = cv2.dilate(edge, np.ones((3, 3), np.uint8))
         else:
             p_edge *= min(1.0, 3.0 * scale)
         idx = np.flatnonzero(edge)
@@ -108,5 +119,7 @@ def sensor_colour(rgb: np.ndarray, config: SynthConfig, rng: np.random.Generator
             noise = np.rint(rng.standard_normal(img.shape, dtype=np.float32) * config.color_noise).astype(np.int16)
         else:
             noise = _window(bank, h, w, rng)
-        img = np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+        img = cv2.add(img.astype(np.int16), noise)
+        np.clip(img, 0, 255, out=img)
+        img = img.astype(np.uint8)
     return img
