@@ -53,6 +53,10 @@ def test_pair_schedule():
     assert [(p.sequence, p.r) for p in schedule([12, 11], gap=10)] == [(0, 0), (0, 1), (1, 0)]
     with pytest.raises(ConfigError):
         sample_pairs(5, gap=0)
+    mixed = [(p.sequence, p.r) for p in schedule([13, 11, 12], gap=10, order="interleaved")]
+    assert mixed == [(0, 0), (1, 0), (2, 0), (0, 1), (2, 1), (0, 2)]
+    with pytest.raises(ConfigError):
+        schedule([12], gap=10, order="shuffled")
 
 
 def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):

@@ -26,6 +26,7 @@ class AdaptConfig:
     gap: int = 10
     stride: int = 1
     max_pairs_per_sequence: Optional[int] = None
+    order: str = "sequential"          # sequential (paper: one video after the other) | interleaved (round-robin)
     # --- pseudo-labels
     pseudo_labels: str = "network"     # network (paper: mean shift of the current embeddings) | geometric (plane + 3D
                                        # clustering of each view's depth, adapt/mvss/pseudo.py; not in the paper)
@@ -38,6 +39,8 @@ class AdaptConfig:
     w_mvss: float = 0.3
     w_dense: float = 0.3
     w_intra: float = 10.0
+    w_inter: float = 0.0               # UCN inter-cluster loss on the associated pseudo-labels (the paper: off)
+    inter_delta: float = 0.5
     w_pose: float = 10.0               # sfm only
     tau: float = 0.5
     dense_anchors: int = 256
@@ -61,6 +64,8 @@ class AdaptConfig:
             raise ConfigError(f"adapt config: gap ({self.gap}) and stride ({self.stride}) must be >= 1")
         if self.iou_direction not in ("both", "rt", "tr", "min"):
             raise ConfigError(f"adapt config: iou_direction must be both|rt|tr|min, got {self.iou_direction!r}")
+        if self.order not in ("sequential", "interleaved"):
+            raise ConfigError(f"adapt config: order must be sequential|interleaved, got {self.order!r}")
         if self.pseudo_labels not in PSEUDO_LABEL_SOURCES:
             raise ConfigError(f"adapt config: pseudo_labels must be one of {list(PSEUDO_LABEL_SOURCES)}, "
                               f"got {self.pseudo_labels!r}")

@@ -32,6 +32,21 @@ def sample_pairs(n_frames: int, gap: int = 10, stride: int = 1, max_pairs: Optio
     return pairs
 
 
-def schedule(lengths: list[int], gap: int = 10, stride: int = 1, max_pairs: Optional[int] = None) -> list[FramePair]:
-    """The whole online pass over several sequences, one after the other, each in frame order."""
-    return [FramePair(s, r, t) for s, n in enumerate(lengths) for r, t in sample_pairs(n, gap, stride, max_pairs)]
+#: how the pairs of several sequences are ordered in the one pass (each sequence stays in frame order)
+ORDERS = ("sequential", "interleaved")
+
+
+def schedule(lengths: list[int], gap: int = 10, stride: int = 1, max_pairs: Optional[int] = None,
+             order: str = "sequential") -> list[FramePair]:
+    """The whole online pass over several sequences, each in frame order.
+
+    order "sequential": one sequence after the other (the paper). "interleaved": round-robin, one
+    pair of each sequence in turn, so the network does not drift towards the last scene it saw.
+    """
+    if order not in ORDERS:
+        raise ConfigError(f"pair schedule: order must be one of {list(ORDERS)}, got {order!r}")
+    per_seq = [[FramePair(s, r, t) for r, t in sample_pairs(n, gap, stride, max_pairs)] for s, n in enumerate(lengths)]
+    if order == "sequential":
+        return [p for pairs in per_seq for p in pairs]
+    longest = max((len(p) for p in per_seq), default=0)
+    return [pairs[i] for i in range(longest) for pairs in per_seq if i < len(pairs)]

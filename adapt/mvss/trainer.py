@@ -33,7 +33,7 @@ import torch
 
 from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.clustering import mean_shift_cluster
-from adapt.losses import intra_cluster_loss
+from adapt.losses import inter_cluster_loss, intra_cluster_loss
 from adapt.mvss.config import AdaptConfig
 from adapt.mvss.losses import dense_loss, mvss_loss
 from adapt.mvss.pairs import FramePair, schedule
@@ -213,6 +213,9 @@ class MVSSTrainer:
         if cfg.w_intra > 0:
             terms["intra"] = (cfg.w_intra, intra_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.intra_alpha,
                                                               cfg.intra_pixels, generator=gen))
+        if cfg.w_inter > 0:
+            terms["inter"] = (cfg.w_inter, inter_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.inter_delta,
+                                                              cfg.intra_pixels, generator=gen))
         if cfg.w_mvss > 0:
             terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau))
         if cfg.w_dense > 0:
@@ -276,7 +279,8 @@ def adapt(
     """
     config = config or AdaptConfig()
     trainer = MVSSTrainer(segmenter, config)
-    plan = schedule([len(s) for s in sequences], config.gap, config.stride, config.max_pairs_per_sequence)
+    plan = schedule([len(s) for s in sequences], config.gap, config.stride, config.max_pairs_per_sequence,
+                    config.order)
     if not plan:
         raise ConfigError(f"adapt: no frame pair with gap {config.gap} in sequences of lengths "
                           f"{[len(s) for s in sequences]}")

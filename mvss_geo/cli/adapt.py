@@ -19,11 +19,15 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                         "an unknown key is an error naming it")
     g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
     g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
+    g.add_argument("--order", choices=("sequential", "interleaved"), default="sequential",
+                   help="several sequences: one after the other (paper) or one pair of each in turn")
     g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
     g.add_argument("--lr", type=float, default=None, help="Adam learning rate; if omitted: AdaptConfig.lr")
     g.add_argument("--no-mvss", action="store_true", help="ablation: drop L_mvss")
     g.add_argument("--no-dense", action="store_true", help="ablation: drop L_dense")
     g.add_argument("--no-intra", action="store_true", help="ablation: drop L_intra")
+    g.add_argument("--inter", type=float, default=None, metavar="W",
+                   help="add UCN's inter-cluster loss on the associated pseudo-labels with weight W (paper: off)")
     g.add_argument("--iou-direction", choices=("both", "rt", "tr", "min"), default="both",
                    help="IoU of the association: both directions (paper) or r->t only (published code)")
     g.add_argument("--pl-merge-dist", type=float, default=None,
@@ -41,7 +45,7 @@ def config_from_args(args: argparse.Namespace, **extra):
     from adapt.mvss.config import AdaptConfig
 
     kw = dict(pose=args.pose, pose_check=args.pose_check, gap=args.gap, stride=args.stride,
-              max_pairs_per_sequence=args.max_pairs, iou_direction=args.iou_direction, seed=args.seed)
+              max_pairs_per_sequence=args.max_pairs, order=args.order, iou_direction=args.iou_direction, seed=args.seed)
     if args.lr is not None:
         kw["lr"] = args.lr
     if args.no_mvss:
@@ -50,6 +54,8 @@ def config_from_args(args: argparse.Namespace, **extra):
         kw["w_dense"] = 0.0
     if args.no_intra:
         kw["w_intra"] = 0.0
+    if getattr(args, "inter", None) is not None:
+        kw["w_inter"] = args.inter
     if getattr(args, "table_prior", False):
         kw["table_prior"] = True
     if getattr(args, "pseudo_labels", "network") != "network":

@@ -15,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="row name in the printed table (default: method / weights)")
     p.add_argument("--json", help="write the scores (mean and per image) here")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (net)")
+    p.add_argument("--cluster", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a mean-shift option of the checkpoint (kappa, merge_dist, min_valid_fraction, ...)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
         seqs = split_sequences(root, args.split)
     else:
         seqs = [open_sequence(root)]
-    seg = make_segmenter(args.method, args.weights, args.threads)
+    from mvss_geo.command_line import parse_key_values
+
+    seg = make_segmenter(args.method, args.weights, args.threads, parse_key_values(args.cluster, "--cluster"))
     res = evaluate_segmenter(seg, seqs, args.every, args.max_frames)
     name = args.name or (args.method if args.method == "geometric" else Path(args.weights or "seg_small_pretrain.pt").stem)
     print(f"{res.scores.n_images} images of {len(seqs)} scene(s), split {args.split}, "
@@ -42,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         from mvss_geo.io_utils import atomic_write_json
 
         atomic_write_json(args.json, {"name": name, "data": str(root), "split": args.split, "every": args.every,
-                                      "method": args.method, "weights": args.weights, "mean": s.as_dict(),
+                                      "method": args.method, "weights": args.weights, "cluster_overrides": args.cluster,
+                                      "mean": s.as_dict(),
                                       "seconds_per_frame": res.seconds_per_frame,
                                       "per_image": [dict(frame=n, **p.as_dict()) for n, p in
                                                     zip(res.names, res.per_image)]})

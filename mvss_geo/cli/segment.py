@@ -18,8 +18,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (net)")
 
 
-def make_segmenter(method: str, weights: str | None, threads: int = 1):
-    """The segmenter of --method/--weights (shared with eval-seg); imports torch only for the network."""
+def make_segmenter(method: str, weights: str | None, threads: int = 1, clustering: dict | None = None):
+    """The segmenter of --method/--weights (shared with eval-seg); imports torch only for the network.
+
+    clustering: mean-shift options overriding the checkpoint's (e.g. {"min_valid_fraction": 0.5}).
+    """
     if method == "geometric":
         from mvss_geo.geometric_segmenter import GeometricSegmenter
 
@@ -29,7 +32,7 @@ def make_segmenter(method: str, weights: str | None, threads: int = 1):
     from adapt.checkpoint import load_segmenter
 
     torch.set_num_threads(max(1, threads))
-    return load_segmenter(weights)
+    return load_segmenter(weights, **(clustering or {}))
 
 
 def run(args: argparse.Namespace) -> int:
