@@ -180,5 +180,8 @@ def test_geometric_pseudo_labels_train_on_the_views_own_depth_segments(scene, pr
                       pseudo_labels="geometric")
     res = adapt([scene], seg, cfg, out_dir=tmp_path)
     assert res.trained >= 1 and all(r["matched"] >= 1 for r in read_log(tmp_path / "log.jsonl") if r["losses"])
+    # the diagnostic ceiling trains on the ground truth, and says so when there is none
+    res = adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="oracle"), out_dir=tmp_path / "oracle")
+    assert res.trained >= 1
     with pytest.raises(ConfigError, match="pseudo_labels"):
-        AdaptConfig(pseudo_labels="oracle")
+        AdaptConfig(pseudo_labels="teacher")

@@ -9,7 +9,7 @@ from mvss_geo.errors import ConfigError
 
 
 #: where the pseudo-labels of each view come from (see AdaptConfig.pseudo_labels)
-PSEUDO_LABEL_SOURCES = ("network", "geometric")
+PSEUDO_LABEL_SOURCES = ("network", "geometric", "oracle")
 
 
 @dataclass
@@ -29,7 +29,8 @@ class AdaptConfig:
     order: str = "sequential"          # sequential (paper: one video after the other) | interleaved (round-robin)
     # --- pseudo-labels
     pseudo_labels: str = "network"     # network (paper: mean shift of the current embeddings) | geometric (plane + 3D
-                                       # clustering of each view's depth, adapt/mvss/pseudo.py; not in the paper)
+                                       # clustering of each view's depth, adapt/mvss/pseudo.py; not in the paper) |
+                                       # oracle (the frames' ground-truth labels: a diagnostic ceiling, NOT label-free)
     pseudo_label_clustering: dict = field(default_factory=dict)  # mean-shift overrides for the pseudo-labels only
     table_prior: bool = False          # segments lying mostly on the dominant plane -> background (adapt/mvss/pseudo.py)
     # --- association

@@ -160,7 +160,12 @@ class MVSSTrainer:
             with timer("forward"):
                 emb = self.network(torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]]))
             with timer("clustering"):
-                if cfg.pseudo_labels == "geometric":
+                if cfg.pseudo_labels == "oracle":
+                    if any("labels" not in x for x in (x_r, x_t)):
+                        raise ConfigError(f"pseudo_labels 'oracle' needs ground-truth labels; frames "
+                                          f"{frame_r.name!r}/{frame_t.name!r} have none")
+                    lab = [x["labels"].numpy() for x in (x_r, x_t)]
+                elif cfg.pseudo_labels == "geometric":
                     from adapt.mvss.pseudo import geometric_pseudo_labels
 
                     lab = [geometric_pseudo_labels(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)

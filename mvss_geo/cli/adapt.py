@@ -34,9 +34,10 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="mean-shift merge distance for the pseudo-labels only (default: the checkpoint's)")
     g.add_argument("--table-prior", action="store_true",
                    help="pseudo-label segments lying mostly on the dominant (table) plane become background")
-    g.add_argument("--pseudo-labels", choices=("network", "geometric"), default="network",
+    g.add_argument("--pseudo-labels", choices=("network", "geometric", "oracle"), default="network",
                    help="pseudo-labels of each view: the network's own mean-shift clusters (paper) or the "
-                        "geometric segmentation of its depth (table plane + 3D clustering; not in the paper)")
+                        "geometric segmentation of its depth (table plane + 3D clustering; not in the paper); oracle = "
+                        "the ground-truth labels, a diagnostic ceiling that is not self-supervised")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 

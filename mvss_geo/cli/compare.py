@@ -28,8 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
     p.add_argument("--lr", type=float, default=None, help="adaptation learning rate; if omitted: AdaptConfig.lr")
     p.add_argument("--table-prior", action="store_true", help="table-plane prior on the pseudo-labels of every MVSS row")
-    p.add_argument("--pseudo-labels", choices=("network", "geometric"), default="network",
-                   help="pseudo-labels of every MVSS row: the network's clusters (paper) or geometric ones")
+    p.add_argument("--pseudo-labels", choices=("network", "geometric", "oracle"), default="network",
+                   help="pseudo-labels of every MVSS row: the network's clusters (paper), geometric ones, or "
+                        "the ground truth (oracle: a diagnostic ceiling, not self-supervised)")
     p.add_argument("--pl-merge-dist", type=float, default=None,
                    help="mean-shift merge distance of the pseudo-labels of every MVSS row (evaluation keeps the checkpoint's)")
     p.add_argument("--weights", default=None, help="pretrained checkpoint; if omitted: the shipped one")
