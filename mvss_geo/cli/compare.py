@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
               + (f"  ATE {100 * row['ate_m']:.2f} cm" if row.get("ate_m") is not None else ""), flush=True)
 
     report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
-    paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[2:]))
+    paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     t = report["targets"].get("heldout_scenes", {})
     rec = t.get("overlap_f_gap_recovered")
     print(f"held-out: gap recovered {'n/a' if rec is None else f'{100 * rec:.0f} %'}, "
