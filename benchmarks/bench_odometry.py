@@ -11,8 +11,13 @@ are the backends' own (no disk reads).
     python benchmarks/bench_odometry.py --quick               # 60 kitchen frames, a smoke run
 
 Sequences: kitchen (7-Scenes redkitchen 0-299), kitchen-0-149 (the tuning part),
-kitchen-150-299, tote (50 frames, estimated reference poses), synth (a 256-frame
-synthetic `target` scene of mvss_geo.synth, written once to --synth-dir).
+kitchen-150-299, tote (50 frames, estimated reference poses), synth / synth1 (a 256-frame
+synthetic `target` scene of mvss_geo.synth, seed 0 / 1, written once to --synth-dir
+(seed 1: --synth-dir + "_seed1")).
+
+ms/frame: median and mean of the backend's per-frame times (posegraph's keyframes and its
+final Levenberg-Marquardt make the mean the honest throughput); fps = 1000 / mean;
+time/base = mean / the baseline's mean.
 """
 from __future__ import annotations
 
@@ -30,9 +35,13 @@ SHARED = Path(os.environ.get("MVSS_SHARED_DATA", ROOT.parent / "shared" / "data"
 
 #: label -> (backend, options)
 BACKENDS = {
-    "baseline": ("rgbd", {"criteria_iterations": [10, 5, 3], "constant_velocity": False, "information": False}),
+    # plain Open3D: its own rgbd_odometry_multi_scale (nearest-pixel target lookup), default criteria
+    "baseline": ("rgbd", {"engine": "open3d", "criteria_iterations": [10, 5, 3], "constant_velocity": False,
+                          "information": False}),
     "rgbd": ("rgbd", {}),
-    "rgbd-320": ("rgbd", {"downsample": 2}),
+    # the consecutive-edge front end of `posegraph` (its DEFAULT_FRONTEND), run on its own
+    "rgbd-320": ("rgbd", {"downsample": 2, "source_stride": 2}),
+    "rgbd-320-o3d": ("rgbd", {"downsample": 2, "engine": "open3d", "criteria_iterations": [20, 10, 5]}),
     "rgbd-intensity": ("rgbd", {"method": "Intensity"}),
     "icp": ("icp", {}),
     "icp-local": ("icp", {"local_model": True}),
@@ -42,9 +51,17 @@ BACKENDS = {
     "posegraph": ("posegraph", {}),
     "posegraph-kiss": ("posegraph", {"anchor": "kiss", "anchor_options": {"pixel_stride": 2}}),
     "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),
+    "posegraph-loop": ("posegraph", {"loop_closure": True}),
+    "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
+    "posegraph-kf4": ("posegraph", {"keyframe_every": 4}),
+    "posegraph-kf5": ("posegraph", {"keyframe_every": 5}),
+    # faster keyframe edges (5 iterations per level, x2 target): ~24 instead of ~20 fps
+    "posegraph-fastkf": ("posegraph", {"keyframe_frontend_options": {"downsample": 1, "source_stride": [1, 1, 2],
+                                                                     "target_upsample": [1, 2, 2],
+                                                                     "criteria_iterations": [5, 5, 5]}}),
 }
 DEFAULT_BACKENDS = "baseline,rgbd,rgbd-320,icp,icp-local,kiss,model,posegraph"
-SEQUENCES = ("kitchen", "kitchen-0-149", "kitchen-150-299", "tote", "synth")
+SEQUENCES = ("kitchen", "kitchen-0-149", "kitchen-150-299", "tote", "synth", "synth1")
 
 
 def load_sequence(name: str, synth_dir: Path, quick: bool):
@@ -60,13 +77,16 @@ def load_sequence(name: str, synth_dir: Path, quick: bool):
         seq = SubsetSequence(seq, range(lo, hi))
     elif name == "tote":
         seq = open_sequence(SHARED / "tote-sample")
-    elif name == "synth":
+    elif name in ("synth", "synth1"):
+        seed = 0 if name == "synth" else 1
+        if seed:
+            synth_dir = synth_dir.with_name(synth_dir.name + f"_seed{seed}")
         if not any(synth_dir.glob("scenes/scene_*/*/COMPLETE")):
             from mvss_geo.datasets.graspnet_writer import write_dataset
             from mvss_geo.synth import SynthConfig
 
-            print(f"rendering the synthetic target scene into {synth_dir} (once) ...", flush=True)
-            write_dataset(synth_dir, SynthConfig.for_domain("target"), scenes=1, frames=256, seed=0, split="all")
+            print(f"rendering the synthetic target scene (seed {seed}) into {synth_dir} (once) ...", flush=True)
+            write_dataset(synth_dir, SynthConfig.for_domain("target"), scenes=1, frames=256, seed=seed, split="all")
         scene = sorted(synth_dir.glob("scenes/scene_*"))[0]
         cams = [c for c in sorted(scene.iterdir()) if (c / "rgb").is_dir()]
         seq = open_sequence(cams[0])
@@ -111,13 +131,13 @@ def run_one(seq, label: str) -> dict:
 
 
 def table(rows: list[dict], markdown: bool = False) -> str:
-    head = ["sequence", "backend", "ATE rmse cm", "ATE max cm", "RPE mm", "RPE deg", "ms/frame", "fps",
-            "ATE/base", "time/base", "unrel."]
+    head = ["sequence", "backend", "ATE rmse cm", "ATE max cm", "RPE mm", "RPE deg", "ms median", "ms mean",
+            "fps", "ATE/base", "time/base", "unrel."]
     out = []
     for r in rows:
         out.append([r["sequence"], r["label"], f"{r['ate_rmse_m'] * 100:.2f}", f"{r['ate_max_m'] * 100:.2f}",
                     f"{r['rpe_trans_rmse_m'] * 1000:.2f}", f"{r['rpe_rot_rmse_deg']:.3f}", f"{r['ms_median']:.1f}",
-                    f"{1000 / r['ms_median']:.1f}", f"{r.get('ate_ratio', float('nan')):.2f}",
+                    f"{r['ms_mean']:.1f}", f"{1000 / r['ms_mean']:.1f}", f"{r.get('ate_ratio', float('nan')):.2f}",
                     f"{r.get('time_ratio', float('nan')):.2f}", str(r["unreliable"])])
     if markdown:
         return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -156,7 +176,7 @@ def main(argv=None) -> int:
             if label == "baseline":
                 base = row
             row["ate_ratio"] = row["ate_rmse_m"] / base["ate_rmse_m"]
-            row["time_ratio"] = row["ms_median"] / base["ms_median"]
+            row["time_ratio"] = row["ms_mean"] / base["ms_mean"]
             rows.append(row)
             print(table([row]).splitlines()[1], flush=True)
         del seq

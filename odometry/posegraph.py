@@ -33,10 +33,15 @@ log = logging.getLogger(__name__)
 #: consecutive edges at 320x240 with rgbd's (20, 10, 5) iterations (coarsest first). Fewer
 #: coarse iterations would save ~1/3 of the registration time and kept kitchen 0-149
 #: (posegraph 1.61 cm with (6, 6, 5) against 1.63 cm) but not the tote: 1.64 cm with (6, 6, 5),
-#: 2.06 with (10, 10, 5), 1.11 with (20, 5, 5) against 0.90-0.96 cm.
-DEFAULT_FRONTEND = {"downsample": 2}
-#: keyframe edges at full resolution: measured on 7-Scenes 0-299, 2.4 cm against 2.8 cm with
-#: 320x240 keyframe edges, for 1/keyframe_every of a full-resolution registration per frame.
+#: 2.06 with (10, 10, 5), 1.11 with (20, 5, 5) against 0.90-0.96 cm (old Open3D loop). With the
+#: pyramid engine (x4 sub-pixel target), source stride 2 at the finest level: ~1/4 of its cost,
+#: kitchen / tote / synthetic unchanged (2.54 / 0.66 / 0.44 cm for rgbd alone).
+DEFAULT_FRONTEND = {"downsample": 2, "source_stride": 2}
+#: keyframe edges at full resolution (merged over the front end's options: stride 2 at the finest
+#: level, x4 target): 7-Scenes 0-299 2.36 cm against 2.92 with 320x240 keyframe edges (pyramid
+#: engine; 2.4 / 2.8 with the old loop), for 1/keyframe_every of a full-resolution registration per
+#: frame. Cheaper keyframe settings cost the tote: (5,5,5) iterations with a x2 target 0.82 cm, stride
+#: 2 / x2 at every level 1.24 cm, against 0.42-0.62.
 DEFAULT_KEYFRAME_FRONTEND = {"downsample": 1}
 
 
@@ -47,7 +52,10 @@ class PoseGraph(PoseSource):
     Args:
         frontend: name of a FrameToFrameSource backend ("rgbd", "icp").
         frontend_options: its options (default for rgbd: downsample=2, i.e. 320x240 for VGA input).
-        keyframe_every: a keyframe every k frames.
+        keyframe_every: a keyframe every k frames. 4 (was 5 with the old front end): kitchen 0-299
+            2.10 against 2.35 cm, its first half 1.48 against 1.56 (0.49 / 0.52 x the baseline),
+            second half 1.22 / 1.27, synthetic 1.3 / 1.1 mm; the tote 1.00 against 0.62 cm (0.19 /
+            0.12 x); every 3: kitchen 2.03, tote 1.05, 15 % slower.
         keyframe_window: a new keyframe is registered against this many previous keyframes
             (edges k, 2k, ... frames long: they bound the drift of the consecutive chain).
         frame_to_keyframe: also register every frame against the current keyframe (twice the cost).
@@ -68,7 +76,7 @@ class PoseGraph(PoseSource):
             the front end's working resolution).
     """
 
-    def __init__(self, frontend: str = "rgbd", frontend_options: Optional[dict] = None, keyframe_every: int = 5,
+    def __init__(self, frontend: str = "rgbd", frontend_options: Optional[dict] = None, keyframe_every: int = 4,
                  keyframe_window: int = 1, frame_to_keyframe: bool = False, loop_closure: bool = False, loop_radius_m: float = 0.3,
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
                  sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
@@ -247,6 +255,14 @@ class PoseGraph(PoseSource):
                         self._loops(i, cur_kf, T_cur, keyframes, kept, est, new, add)
                     keyframes.append(i)
                     kept[i] = cur_kf
+                    # keyframes that are no longer edge targets: free their pyramids (loop closure
+                    # may still register against them: then only the large cached views go)
+                    for k in keyframes[:-self.keyframe_window]:
+                        if k in kept:
+                            if self.loop_closure:
+                                kept[k].trim()
+                            else:
+                                del kept[k]
             values.insert(X(i), gtsam.Pose3(T_cur))
             est.append(T_cur)
             isam.update(new, values)

@@ -110,6 +110,26 @@ class PreparedFrame:
                                 o3d.core.Tensor(K))
         return self._cache[key]
 
+    def pyramid(self, levels: int, depth_max: float, depth_diff_m: float, intensity_scale: float = 1.0):
+        """odometry.pyramid.FramePyramid of this frame (built once, shared by every pair it is in)."""
+        key = ("pyr", levels, depth_max, depth_diff_m, intensity_scale)
+        if key not in self._cache:
+            from odometry.pyramid import FramePyramid
+
+            self._cache[key] = FramePyramid(self.rgb, self.depth_m, self.K, levels, depth_max, depth_diff_m,
+                                            intensity_scale)
+        return self._cache[key]
+
+    def trim(self) -> None:
+        """Drop the large cached views (upsampled target images, Open3D images, clouds) of a frame
+        that is kept only for rare later use (a posegraph keyframe); they are rebuilt on demand."""
+        for k in [k for k in self._cache if k != "sig"]:
+            v = self._cache[k]
+            if isinstance(k, tuple) and k[0] == "pyr":
+                v.drop_targets()
+            else:
+                del self._cache[k]
+
     def points(self, stride: int = 1) -> np.ndarray:
         """M x 3 float64 camera-frame points of valid pixels (every `stride`-th pixel)."""
         key = ("pts", stride)

@@ -1,13 +1,14 @@
 """`rgbd`: Open3D tensor multi-scale RGB-D odometry (Hybrid by default), frame to frame."""
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from mvss_geo.errors import ConfigError
 from odometry.base import RelativePose
 from odometry.prep import PreparedFrame
+from odometry.pyramid import register_multiscale
 from odometry.registry import register
 from odometry.tracking import FrameToFrameSource, projective_fitness
 
@@ -16,15 +17,34 @@ METHODS = ("Hybrid", "Intensity", "PointToPlane")
 
 @register("rgbd")
 class RGBDOdometry(FrameToFrameSource):
-    """Dense photometric + geometric odometry (`o3d.t.pipelines.odometry.rgbd_odometry_multi_scale`).
+    """Dense photometric + geometric odometry with Open3D's tensor kernels.
+
+    engine "pyramid" (default): per-frame pyramids built once (odometry.pyramid), the
+    one-iteration kernels driven level by level, target images upsampled for a sub-pixel
+    lookup (Open3D's kernels read the NEAREST target pixel: ~1 mm / 0.1 deg bias per pair on
+    exact data, which was the old front end's 4-11 cm drift on the synthetic scenes). engine
+    "open3d": `rgbd_odometry_multi_scale` as is (the benchmark's baseline).
 
     Args:
-        method: "Hybrid" (depth + intensity), "Intensity" or "PointToPlane".
+        method: "Hybrid" (depth + intensity), "Intensity" or "PointToPlane" (always engine open3d:
+            its residual is continuous, nothing to gain).
         criteria_iterations: iterations per pyramid level, COARSEST FIRST (measured at
             320x240: 20 iterations on the first entry cost ~1/4 of 20 on the last). Open3D's default (10, 5, 3) stops early at the finest
             level: the path comes out ~5 % short (REFERENCE 6). Fewer coarse iterations, e.g.
             (6, 6, 5), cost ~1/3 less but broke the Intensity pair test and `posegraph` on the
-            tote (1.6 against 0.9 cm): not used.
+            tote (1.6 against 0.9 cm): not used. With the pyramid engine, (8, 5, 8) cost the tote
+            0.66 -> 1.45 cm as well (its steps are larger: every 2nd frame).
+        engine: "pyramid" or "open3d" (see above).
+        target_upsample: per level (coarsest first), the factor by which the target's images are
+            bilinearly upsampled; None = x4 at the finest level, x2 at the next, x1 above. Finest x2:
+            0.40 mm, x4: 0.17 mm per synthetic pair (Open3D 1.01 mm).
+        source_stride: per level, use every n-th source pixel (row and column; exact subset of the
+            measurements); a number = the finest level only. 2 at the finest level quarters its cost
+            with no measured loss (kitchen, tote, synthetic); 2 at the next level cost the tote.
+        convergence: (m, rad): a level stops when an iteration moves the pose by less than both
+            (0 = run every iteration, as Open3D's loop in practice does).
+        intensity_weight: weight of the Hybrid's intensity term relative to Open3D's (grey and its
+            Huber delta scaled by its square root). 4 helped the kitchen and hurt the tote: 1.
         downsample: run at 1/downsample resolution (K scaled); 2 = 320x240 for VGA input.
         depth_max: clip depth beyond this (m).
         depth_outlier_trunc, depth_huber_delta, intensity_huber_delta: Open3D loss parameters.
@@ -44,7 +64,9 @@ class RGBDOdometry(FrameToFrameSource):
     def __init__(self, method: str = "Hybrid", criteria_iterations: Sequence[int] = (20, 10, 5), downsample: int = 1,
                  depth_max: float = 3.0, depth_outlier_trunc: float = 0.07, depth_huber_delta: float = 0.05,
                  intensity_huber_delta: float = 0.1, information: bool = True, information_dist_m: float = 0.02,
-                 information_stride: int = 2, **kwargs):
+                 information_stride: int = 2, engine: str = "pyramid", target_upsample: Optional[Sequence[int] | int] = None,
+                 convergence: Sequence[float] = (0.0, 0.0), source_stride: Optional[Sequence[int] | int] = None,
+                 intensity_weight: float = 1.0, **kwargs):
         super().__init__(downsample=downsample, depth_max=depth_max, **kwargs)
         import open3d as o3d
 
@@ -62,13 +84,60 @@ class RGBDOdometry(FrameToFrameSource):
         self._od = od
         self._fit_stride = 4 if self.downsample == 1 else 2
         self._o3c = o3d.core
+        if engine not in ("pyramid", "open3d"):
+            raise ConfigError(f"rgbd: engine must be 'pyramid' or 'open3d', got {engine!r}")
+        if method == "PointToPlane":
+            engine = "open3d"  # its projective point-to-plane residual is continuous: nothing to gain
+        n_lv = len(self.criteria_iterations)
+        if target_upsample is None:  # finest level x4, the next x2, coarser as they are
+            ups = ([1] * n_lv + [2, 4])[-n_lv:]
+        elif np.isscalar(target_upsample):
+            ups = [int(target_upsample)] * n_lv
+        else:
+            ups = [int(u) for u in target_upsample]
+        if len(ups) != n_lv or min(ups) < 1:
+            raise ConfigError(f"rgbd: target_upsample needs one factor >= 1 per level ({n_lv}), got {target_upsample!r}")
+        if engine == "open3d" and max(ups) > 1:
+            ups = [1] * n_lv  # Open3D's own loop has no sub-pixel target
+        if source_stride is None:
+            strides = [1] * n_lv
+        elif np.isscalar(source_stride):
+            strides = [1] * (n_lv - 1) + [int(source_stride)]  # one number: the finest level
+        else:
+            strides = [int(x) for x in source_stride]
+        if len(strides) != n_lv or min(strides) < 1:
+            raise ConfigError(f"rgbd: source_stride needs one stride >= 1 per level ({n_lv}), got {source_stride!r}")
+        if engine == "open3d":
+            strides = [1] * n_lv
+        self.engine = engine
+        self.target_upsample = tuple(ups)
+        self.source_stride = tuple(strides)
+        self.depth_outlier_trunc = float(depth_outlier_trunc)
+        self.depth_huber_delta = float(depth_huber_delta)
+        self.intensity_huber_delta = float(intensity_huber_delta)
+        self.convergence = (float(convergence[0]), float(convergence[1]))
+        if intensity_weight <= 0 or (engine == "open3d" and intensity_weight != 1.0):
+            raise ConfigError(f"rgbd: intensity_weight must be > 0 (pyramid engine only), got {intensity_weight}")
+        self.intensity_weight = float(intensity_weight)
+        self.last_iterations = 0
 
     def _register(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: np.ndarray) -> RelativePose:
-        init = self._o3c.Tensor(np.ascontiguousarray(init_T_target_source))
-        res = self._od.rgbd_odometry_multi_scale(
-            source.rgbd_t(), target.rgbd_t(), source.K_t(), init, 1.0, self.depth_max,
-            self._criteria, self._method, self._params)
-        T = res.transformation.numpy().astype(np.float64)
+        if self.engine == "pyramid":
+            n_lv = len(self.criteria_iterations)
+            diff = 2.0 * self.depth_outlier_trunc  # as Open3D's own pyramid
+            w = np.sqrt(self.intensity_weight)  # grey scaled by sqrt(w): the intensity term weighs w
+            T, self.last_iterations = register_multiscale(
+                source.pyramid(n_lv, self.depth_max, diff, w), target.pyramid(n_lv, self.depth_max, diff, w),
+                init_T_target_source, self.criteria_iterations, self.method, self.target_upsample, self.source_stride,
+                self.depth_outlier_trunc, self.depth_huber_delta, self.intensity_huber_delta * w, *self.convergence)
+            T_t = None
+        else:
+            init = self._o3c.Tensor(np.ascontiguousarray(init_T_target_source))
+            res = self._od.rgbd_odometry_multi_scale(
+                source.rgbd_t(), target.rgbd_t(), source.K_t(), init, 1.0, self.depth_max,
+                self._criteria, self._method, self._params)
+            T_t = res.transformation
+            T = T_t.numpy().astype(np.float64)
         fitness = projective_fitness(source.points(self._fit_stride), T, target) if np.all(np.isfinite(T)) else 0.0
         info = None
         if self.information and self._information_needed and np.all(np.isfinite(T)):
@@ -76,6 +145,8 @@ class RGBDOdometry(FrameToFrameSource):
                 (sd, sK), (td, _) = source.depth_t_sub(self.information_stride), target.depth_t_sub(self.information_stride)
             else:
                 sd, td, sK = source.rgbd_t().depth, target.rgbd_t().depth, source.K_t()
+            if T_t is None:
+                T_t = self._o3c.Tensor(np.ascontiguousarray(T))
             info = self._od.compute_odometry_information_matrix(
-                sd, td, sK, res.transformation, self.information_dist_m, 1.0, self.depth_max).numpy().astype(np.float64)
+                sd, td, sK, T_t, self.information_dist_m, 1.0, self.depth_max).numpy().astype(np.float64)
         return RelativePose(T, True, fitness, info)

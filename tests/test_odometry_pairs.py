@@ -25,6 +25,8 @@ def pair(kitchen):
 
 CASES = {
     "rgbd": {},
+    "rgbd-open3d": {"engine": "open3d"},
+    "rgbd-strided": {"source_stride": 2},
     "rgbd-intensity": {"method": "Intensity"},
     "icp": {"downsample": 1},
     "icp-colored": {"downsample": 1, "method": "colored"},
