@@ -39,6 +39,10 @@ def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
     gt = sequence.gt_poses
     if gt is None:
         raise ConfigError(f"{sequence.name or sequence.path}: no ground-truth poses to compute ATE against")
+    pos = np.asarray(T_world_cam)[:, :3, 3]
+    if np.allclose(pos, pos[:1], atol=1e-12):  # stationary (identity): the best rigid alignment puts
+        p = np.asarray(gt)[:, :3, 3]            # the one point at the GT centroid (umeyama refuses it)
+        return float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1))))
     return float(ate(gt, T_world_cam, align="se3").stats.rmse)
 
 
@@ -50,6 +54,8 @@ def pose_curve(
     progress: bool = False,
     mode: str = "fresh",
     keyframe_stride: int = 8,
+    train_sequences: Optional[Sequence[RGBDSequence]] = None,
+    save_last=None,
 ) -> dict:
     """Train on growing prefixes and score each network by ATE.
 
@@ -60,15 +66,28 @@ def pose_curve(
         eval_indices: frames whose trajectory is scored (default: the whole sequence).
         mode: "fresh" (independent runs of cfg.steps) or "online" (one run, cfg.steps more per prefix).
         keyframe_stride: of the SfMPoseSource that tracks the evaluation frames.
+        train_sequences: train on these instead (held-out scoring of `sequence`): prefix n takes the
+            first n // k frames of each of the k sequences (the rest of n to the first ones).
+        save_last: write the network of the last (largest) prefix there (`mvss train-pose` checkpoint).
     Returns:
         {"points": [{"frames", "ate_m", "invalid_frames", "train_s", "final_loss"}], "identity_ate_m",
          "constvel_ate_m", "eval_frames", "config"}
     """
     prefixes = sorted(int(p) for p in prefixes)
-    if not prefixes or prefixes[0] < cfg.min_gap + 1 or prefixes[-1] > len(sequence):
-        raise ConfigError(f"prefixes must lie in [{cfg.min_gap + 1}, {len(sequence)}], got {prefixes}")
+    train = list(train_sequences) if train_sequences else [sequence]
+    k_seq = len(train)
+    total = sum(len(s) for s in train)
+    if not prefixes or prefixes[0] < k_seq * (cfg.min_gap + 1) or prefixes[-1] > total:
+        raise ConfigError(f"prefixes must lie in [{k_seq * (cfg.min_gap + 1)}, {total}], got {prefixes}")
+
+    def split(n: int) -> list[int]:
+        """Frames taken from each training sequence for a prefix of n frames in all."""
+        return [n // k_seq + (1 if i < n % k_seq else 0) for i in range(k_seq)]
+
+    if any(c > len(s) for c, s in zip(split(prefixes[-1]), train)):
+        raise ConfigError(f"prefix {prefixes[-1]} needs more frames than some training sequence has")
     ev = SubsetSequence(sequence, eval_indices) if eval_indices is not None else sequence
-    full = FrameCache([sequence], cfg.size, prefixes[-1])
+    full = FrameCache(train, cfg.size, max(split(prefixes[-1])))
     out = {"eval_frames": len(ev), "config": cfg.to_dict(), "points": [],
            "identity_ate_m": trajectory_ate(ev, IdentityPoseSource().track(ev).T_world_cam),
            "constvel_ate_m": trajectory_ate(ev, ConstantVelocityPoseSource().track(ev).T_world_cam)}
@@ -79,13 +98,13 @@ def pose_curve(
     state = None
     for k, n in enumerate(prefixes):
         c = copy.deepcopy(cfg)
-        c.max_frames = n
+        c.max_frames = max(split(n))
         if mode == "online":
             c.steps = cfg.steps * (k + 1)
         cache = copy.copy(full)
-        cache.frames = [full.frames[0][:n]]
+        cache.frames = [f[:m] for f, m in zip(full.frames, split(n))]
         t0 = time.perf_counter()
-        res = train_pose([sequence], c, cache=cache, progress=progress, init=state)
+        res = train_pose(train, c, cache=cache, progress=progress, init=state)
         if mode == "online":
             state = res.state()
         train_s = time.perf_counter() - t0
@@ -95,6 +114,11 @@ def pose_curve(
                  "final_loss": res.history[-1]["loss"] if res.history else float("nan")}
         log.info("prefix %d: ATE %.4f m (%d frames flagged), %.0f s", n, point["ate_m"], point["invalid_frames"], train_s)
         out["points"].append(point)
+    if save_last is not None:
+        from adapt.pose.checkpoint import save_checkpoint
+
+        save_checkpoint(save_last, res.net, None, res.step, c.to_dict(), res.history)
+        out["saved"] = str(save_last)
     return out
 
 

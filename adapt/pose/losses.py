@@ -194,7 +194,7 @@ def pose_loss(
         depth_t = depth_t[:, None]
     pose, masks = net(target * 2 - 1, ref * 2 - 1)
     vec = pose[:, 0]
-    T = pose_vec_to_mat(vec, net.rotation)
+    T = net.to_matrix(vec, depth_t)
     use_masks = masks if (cfg.use_exp and masks) else None
     photo, stats = photometric_loss(target, ref, depth_t, K, T, use_masks, cfg)
     reg = explainability_loss(masks[: cfg.scales]) if use_masks is not None else photo.new_zeros(())

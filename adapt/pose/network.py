@@ -6,12 +6,31 @@ points of the target camera into the reference camera; metres, because the
 photometric loss warps through metric sensor depth) and explainability masks
 at 4 scales (1, 1/2, 1/4, 1/8 of the input). Rotation parameterisation:
 "euler" (published code: R = Rx @ Ry @ Rz) or "axisangle" (rotation vector).
+
+Pivot (`pivot="depth"`, an option of this implementation, off by default): the
+6-vector is read as a rotation R about a pivot point c in the target camera
+(c = (0, 0, median valid target depth)) plus a residual translation t', i.e.
+X_ref = R (X_tgt - c) + c + t', so t = t' + c - R c. A camera orbiting a fixated
+point (the synthetic target domain, GraspNet-like turntable videos) is then a pure
+rotation (t' ~ 0), instead of a translation and a rotation that must cancel each
+other exactly (in the plain parameterisation each alone is worse than the
+identity, so the loss has a narrow curved valley; docs/sfm.md). It is a change of
+variables only: every SE(3) pose is still reachable.
+
+Symmetric output (`symmetric=True`, an option, off by default): the encoder runs on
+(target, ref) and on (ref, target) in one batch and the pose is half their
+difference, pose(t, r) = (f(t, r) - f(r, t)) / 2, so swapping the images negates
+the 6-vector (to first order the inverse pose). An input-independent output, the
+collapse seen on the synthetic orbits (the same pose for both orders of a pair,
+docs/sfm.md), then cancels to zero and cannot lower the loss; the net has to
+compare the two images. Costs a second encoder pass (the masks come from the first).
 """
 from __future__ import annotations
 
 import torch
 import torch.nn as nn
 
+PIVOTS = ("none", "depth")
 CONV_CHANNELS = (16, 32, 64, 128, 256, 256, 256)
 CONV_KERNELS = (7, 5, 3, 3, 3, 3, 3)
 UPCONV_CHANNELS = (256, 128, 64, 32, 16)
@@ -32,17 +51,27 @@ class PoseExpNet(nn.Module):
         n_refs: number of reference images per target (the MVSS pair: 1).
         output_exp: build the explainability decoder (masks); without it `forward` returns no masks.
         rotation: "euler" or "axisangle" (how `pose_vec_to_mat` reads the last 3 outputs).
+        pivot: "none" (t is the translation, SfMLearner) or "depth" (rotation about the point on the
+            optical axis at the target's median depth, see the module docstring); `to_matrix` applies it.
+        symmetric: antisymmetric pose output, pose(t, r) = (f(t, r) - f(r, t)) / 2 (n_refs = 1 only).
     """
 
-    def __init__(self, n_refs: int = 1, output_exp: bool = True, rotation: str = "euler") -> None:
+    def __init__(self, n_refs: int = 1, output_exp: bool = True, rotation: str = "euler",
+                 pivot: str = "none", symmetric: bool = False) -> None:
         super().__init__()
         if rotation not in ("euler", "axisangle"):
             raise ValueError(f"rotation must be 'euler' or 'axisangle', got {rotation!r}")
+        if pivot not in PIVOTS:
+            raise ValueError(f"pivot must be one of {PIVOTS}, got {pivot!r}")
         self.n_refs = n_refs
         self.output_exp = output_exp
         self.rotation = rotation
+        self.pivot = pivot
+        self.symmetric = bool(symmetric)
         chans = (3 * (1 + n_refs),) + CONV_CHANNELS
         self.convs = nn.ModuleList(_conv(chans[i], chans[i + 1], k) for i, k in enumerate(CONV_KERNELS))
+        if symmetric and n_refs != 1:
+            raise ValueError("symmetric=True needs n_refs == 1")
         self.pose_pred = nn.Conv2d(CONV_CHANNELS[-1], 6 * n_refs, 1)
         if output_exp:
             up = (CONV_CHANNELS[4],) + UPCONV_CHANNELS
@@ -69,12 +98,18 @@ class PoseExpNet(nn.Module):
                 an empty list without the decoder.
         """
         x = torch.cat([target, refs], dim=1)
+        b = x.shape[0]
+        if self.symmetric:  # both orders in one batch; the masks use the first half only
+            x = torch.cat([x, torch.cat([refs, target], dim=1)], dim=0)
         feats = []
         for conv in self.convs:
             x = conv(x)
             feats.append(x)
         pose = self.pose_pred(feats[-1]).mean(dim=(2, 3))
-        pose = 0.01 * pose.view(pose.shape[0], self.n_refs, 6)
+        if self.symmetric:
+            pose = 0.5 * (pose[:b] - pose[b:])
+            feats = [f[:b] for f in feats]
+        pose = 0.01 * pose.view(b, self.n_refs, 6)
         if not self.output_exp:
             return pose, []
         # decoder: from conv5 up to full size, cropping each to the encoder size at that level
@@ -86,6 +121,17 @@ class PoseExpNet(nn.Module):
             ups.append(y)
         masks = [torch.sigmoid(head(ups[i])) for head, i in zip(self.mask_heads, (1, 2, 3, 4))]
         return pose, masks[::-1]
+
+    def to_matrix(self, vec: torch.Tensor, depth_t: torch.Tensor | None = None) -> torch.Tensor:
+        """[B x 6] output vectors -> [B x 4 x 4] T_ref_tgt, with this net's rotation and pivot.
+
+        depth_t: [B x 1 x H x W] target depth (metres, 0 invalid); needed when pivot == "depth".
+        """
+        if self.pivot == "none":
+            return pose_vec_to_mat(vec, self.rotation)
+        if depth_t is None:
+            raise ValueError("PoseExpNet(pivot='depth').to_matrix needs the target depth")
+        return pose_vec_to_mat(vec, self.rotation, pivot_from_depth(depth_t).to(vec.dtype))
 
 
 # ------------------------------------------------------------- pose vectors
@@ -115,11 +161,28 @@ def axisangle_to_mat(rotvec: torch.Tensor) -> torch.Tensor:
     return eye + a[..., None] * Kx + b[..., None] * (Kx @ Kx)
 
 
-def pose_vec_to_mat(vec: torch.Tensor, rotation: str = "euler") -> torch.Tensor:
-    """[B x 6] [tx, ty, tz, r1, r2, r3] -> [B x 4 x 4] homogeneous transforms."""
+def pivot_from_depth(depth_t: torch.Tensor, default_m: float = 1.0) -> torch.Tensor:
+    """[B x 3] pivots (0, 0, median valid depth) of [B x 1 x H x W] target depths (default_m if none valid)."""
+    d = depth_t.reshape(depth_t.shape[0], -1)
+    out = torch.full((d.shape[0], 3), 0.0, dtype=torch.float32, device=d.device)
+    for b in range(d.shape[0]):
+        v = d[b][d[b] > 0]
+        out[b, 2] = float(v.median()) if v.numel() else default_m
+    return out
+
+
+def pose_vec_to_mat(vec: torch.Tensor, rotation: str = "euler", pivot: torch.Tensor | None = None) -> torch.Tensor:
+    """[B x 6] [tx, ty, tz, r1, r2, r3] -> [B x 4 x 4] homogeneous transforms.
+
+    pivot: optional [B x 3] points c: the vector is then a rotation about c plus t',
+    T = [R | t' + c - R c].
+    """
     R = euler_to_mat(vec[:, 3:]) if rotation == "euler" else axisangle_to_mat(vec[:, 3:])
     T = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
     T[:, :3, :3] = R
-    T[:, :3, 3] = vec[:, :3]
+    t = vec[:, :3]
+    if pivot is not None:
+        t = t + pivot - (R @ pivot[..., None])[..., 0]
+    T[:, :3, 3] = t
     T[:, 3, 3] = 1.0
     return T

@@ -23,9 +23,11 @@ def refine_pose_vectors(
     lr: float = 2e-3,
     rotation: str = "euler",
     cfg: PoseLossConfig | None = None,
+    pivot: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Minimise the photometric loss over [B x 6] pose vectors (T_ref_tgt) from `vec`; returns the refined vectors.
 
+    pivot: [B x 3] pivots when the vectors use the pivot parameterisation (PoseExpNet(pivot="depth")).
     Pairs are independent (Adam is per parameter and each pair's loss depends only on its own vector).
     """
     cfg = cfg or PoseLossConfig(use_exp=False)
@@ -34,7 +36,7 @@ def refine_pose_vectors(
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(steps, 1))
     b = x.shape[0]
     for _ in range(steps):
-        loss, _ = photometric_loss(target, ref, depth_t, K, pose_vec_to_mat(x, rotation), None, cfg)
+        loss, _ = photometric_loss(target, ref, depth_t, K, pose_vec_to_mat(x, rotation, pivot), None, cfg)
         opt.zero_grad(set_to_none=True)
         (loss * b).backward()  # per-pair scale: each pair's mean error, not the batch mean
         opt.step()

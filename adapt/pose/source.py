@@ -19,7 +19,7 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
 from adapt.pose.checkpoint import load_network
 from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
-from adapt.pose.network import PoseExpNet, pose_vec_to_mat
+from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
 
 log = logging.getLogger(__name__)
@@ -38,8 +38,9 @@ class SfMPoseSource(PoseSource):
         refine_steps: test-time photometric refinement iterations per pair (0: the network alone).
         refine_lr: Adam step of that refinement (metres / radians).
         keyframe_stride: in `track`, register each frame to the last keyframe (every s-th frame)
-            instead of the previous frame (see `track`). Default 8: on 7-Scenes frames 0-299 a net
-            of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1 (docs/sfm.md).
+            instead of the previous frame (see `track`). Default: the checkpoint's
+            config["track"]["keyframe_stride"] (set by `export_weights`), else 8 (on 7-Scenes frames
+            0-299 a net of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1, docs/sfm.md).
     """
 
     name = "sfm"
@@ -47,7 +48,7 @@ class SfMPoseSource(PoseSource):
     def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
-                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: int = 8) -> None:
+                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -64,6 +65,8 @@ class SfMPoseSource(PoseSource):
         self.batch_size = int(batch_size)
         self.refine_steps = int(refine_steps)
         self.refine_lr = float(refine_lr)
+        if keyframe_stride is None:  # the checkpoint's recommendation (export_weights(track=...)), else 8
+            keyframe_stride = (config.get("track") or {}).get("keyframe_stride", 8)
         if int(keyframe_stride) < 1:
             raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {keyframe_stride}")
         self.keyframe_stride = int(keyframe_stride)
@@ -84,11 +87,13 @@ class SfMPoseSource(PoseSource):
             pose, masks = self.net(tgt * 2 - 1, ref * 2 - 1)
         self.net.train(was_training)
         vec = pose[:, 0]
+        depth = torch.stack([t.depth for t, _ in pairs])
+        pivot = pivot_from_depth(depth) if getattr(self.net, "pivot", "none") == "depth" else None
         if self.refine_steps > 0:
-            depth = torch.stack([t.depth for t, _ in pairs])
             K = torch.stack([t.K for t, _ in pairs])
-            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation)
-        T = pose_vec_to_mat(vec, self.net.rotation).double().numpy()
+            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation,
+                                      pivot=pivot)
+        T = pose_vec_to_mat(vec, self.net.rotation, pivot).double().numpy()
         fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
         return T, fit
 

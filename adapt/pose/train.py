@@ -25,7 +25,8 @@ from adapt.pose.network import PoseExpNet
 log = logging.getLogger(__name__)
 
 #: options that must match between a checkpoint and a resumed run
-_RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss")
+_RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss",
+                "pivot", "symmetric")
 
 
 @dataclass
@@ -40,6 +41,9 @@ class TrainConfig:
         min_gap, max_gap: frame gaps of the pairs, both orders (target before and after the reference).
         seed: initialisation and pair order.
         rotation: "euler" (published code) or "axisangle".
+        pivot: "none" (SfMLearner's translation) or "depth" (rotation about the target's median-depth
+            point on the optical axis; adapt.pose.network).
+        symmetric: antisymmetric pose output (swapping the images negates it; adapt.pose.network).
         output_exp: train the explainability decoder (needed for the paper's loss).
         loss: PoseLossConfig.
         checkpoint_every: steps between checkpoints (and one at the end; <= 0: only at the end).
@@ -54,6 +58,8 @@ class TrainConfig:
     max_gap: int = 10
     seed: int = 0
     rotation: str = "euler"
+    pivot: str = "none"
+    symmetric: bool = False
     output_exp: bool = True
     loss: PoseLossConfig = field(default_factory=PoseLossConfig)
     checkpoint_every: int = 250
@@ -126,7 +132,8 @@ def train_pose(
     """
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
-    net = PoseExpNet(n_refs=1, output_exp=cfg.output_exp, rotation=cfg.rotation)
+    net = PoseExpNet(n_refs=1, output_exp=cfg.output_exp, rotation=cfg.rotation, pivot=cfg.pivot,
+                     symmetric=cfg.symmetric)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
     step, history = 0, []
     if init is not None:

@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "contact-sheet": ("mvss_geo.cli.contact_sheet", "PNG grid of a few frames of a dataset: RGB, depth, labels"),
     "train-pose": ("mvss_geo.cli.train_pose", "unsupervised pretraining of the SfMLearner pose network (L_pose)"),
     "pose-curve": ("mvss_geo.cli.pose_curve", "ATE of the learned pose against the number of training frames (paper Fig. 4)"),
+    "export-pose": ("mvss_geo.cli.export_pose", "small float16 inference copy of a pose checkpoint (for adapt/weights)"),
     "adapt": ("mvss_geo.cli.adapt", "adapt a segmentation network to RGB-D sequences without labels (one MVSS pass)"),
     "compare": ("mvss_geo.cli.compare", "paper Table I/II on the synthetic target benchmark: report with plots"),
     "demo": ("mvss_geo.cli.demo", "render a synthetic scene, track it, adapt the shipped network, print F before/after"),

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mvss_geo.cli.train_pose import add_pose_model_arguments
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequence", metavar="SEQUENCE", help="RGB-D sequence with ground truth (folder or synth:SEED[:FRAMES])")
@@ -20,6 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-gap", type=int, default=10)
     p.add_argument("--photometric", choices=("l1", "ssim"), default="l1")
     p.add_argument("--auto-mask", action="store_true")
+    p.add_argument("--no-exp", action="store_true", help="no explainability mask (plain photometric loss)")
+    add_pose_model_arguments(p)
+    p.add_argument("--train", nargs="+", default=None, metavar="SPEC",
+                   help="train on these sequences instead (prefix N: N frames in all, the first N // k of each of "
+                        "the k) and only score SEQUENCE: held-out evaluation")
+    p.add_argument("--save-last", default=None, metavar="PT", help="write the largest prefix's network (a checkpoint)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--progress", action="store_true")
@@ -47,17 +55,22 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(f"--prefixes must be integers and --eval START:END, got {args.prefixes!r} / {args.eval!r}") from exc
     seq = open_pose_sequence(args.sequence)
+    train = [open_pose_sequence(s) for s in args.train] if args.train else None
     cfg = TrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                      max_gap=args.max_gap, seed=args.seed,
-                      loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask))
+                      max_gap=args.max_gap, seed=args.seed, pivot=args.pivot, symmetric=args.symmetric,
+                      output_exp=not args.no_exp,
+                      loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask,
+                                          use_exp=not args.no_exp))
     result = pose_curve(seq, prefixes, cfg, ev, progress=args.progress, mode=args.mode,
-                        keyframe_stride=args.keyframe_stride)
+                        keyframe_stride=args.keyframe_stride, train_sequences=train, save_last=args.save_last)
     result["sequence"] = args.sequence
+    result["train_sequences"] = args.train
     out = Path(args.out)
     atomic_write_json(out.with_suffix(".json"), result)
-    plot_curve(result, out, title=f"{Path(args.sequence).name}: {result['eval_frames']} frames scored, {args.mode}")
-    print(f"pose-curve: identity {result['identity_ate_m'] * 100:.1f} cm, constvel {result['constvel_ate_m'] * 100:.1f} cm")
+    where = f"trained on {len(train)} other sequence(s)" if train else args.mode
+    plot_curve(result, out, title=f"{Path(args.sequence).name}: {result['eval_frames']} frames scored, {where}")
+    print(f"pose-curve: identity {result['identity_ate_m'] * 100:.2f} cm, constvel {result['constvel_ate_m'] * 100:.2f} cm")
     for p in result["points"]:
-        print(f"  {p['frames']:5d} frames, {p['steps']:5d} steps: ATE {p['ate_m'] * 100:.1f} cm ({p['invalid_frames']} flagged, {p['train_s']:.0f} s)")
+        print(f"  {p['frames']:5d} frames, {p['steps']:5d} steps: ATE {p['ate_m'] * 100:.2f} cm ({p['invalid_frames']} flagged, {p['train_s']:.0f} s)")
     print(f"pose-curve: wrote {out} and {out.with_suffix('.json')}")
     return 0

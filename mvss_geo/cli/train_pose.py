@@ -23,10 +23,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-exp", action="store_true", help="no explainability mask (plain photometric loss)")
     p.add_argument("--lambda-e", type=float, default=0.2)
     p.add_argument("--rotation", choices=("euler", "axisangle"), default="euler")
+    add_pose_model_arguments(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     p.add_argument("--checkpoint-every", type=int, default=250)
     p.add_argument("--no-progress", action="store_true")
+
+
+def add_pose_model_arguments(p: argparse.ArgumentParser) -> None:
+    """Pose-network options shared by train-pose and pose-curve (adapt.pose.network; paper: off / none)."""
+    p.add_argument("--symmetric", action="store_true",
+                   help="antisymmetric pose output (swapping the images negates it): no input-independent collapse")
+    p.add_argument("--pivot", choices=("none", "depth"), default="none",
+                   help="depth: rotation about the target's median-depth point (an orbit becomes a pure rotation)")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -54,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
                           auto_mask=args.auto_mask)
     cfg = TrainConfig(size=parse_size(args.size), batch_size=args.batch_size, lr=args.lr, min_gap=args.min_gap,
                       max_gap=args.max_gap, seed=args.seed, rotation=args.rotation, output_exp=not args.no_exp,
-                      loss=loss, checkpoint_every=args.checkpoint_every, max_frames=args.max_frames)
+                      loss=loss, checkpoint_every=args.checkpoint_every, max_frames=args.max_frames,
+                      pivot=args.pivot, symmetric=args.symmetric)
     cache = FrameCache(seqs, cfg.size, cfg.max_frames)
     n_pairs = len(cache.pairs(cfg.min_gap, cfg.max_gap))
     if args.epochs is not None:
