@@ -90,6 +90,11 @@ def test_umeyama_recovers_known_sim3():
     np.testing.assert_allclose(t0, x[:10].mean(axis=0))
     with pytest.raises(TrajectoryError, match="degenerate"):
         umeyama(still, x[:10], with_scale=True)
+    # ... also when it sits far from the origin and its positions differ by rounding only
+    far = np.full((10, 3), 3.7) + np.random.default_rng(3).normal(scale=1e-15, size=(10, 3))
+    R1, t1, _ = umeyama(far, x[:10])
+    np.testing.assert_allclose(R1, np.eye(3))
+    np.testing.assert_allclose(t1, x[:10].mean(axis=0) - far.mean(axis=0))
 
 
 def test_ate_perfect_rigid_and_scaled():

@@ -189,10 +189,13 @@ def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> tuple[np.
     cov = yc.T @ xc / n
     U, d, Vt = np.linalg.svd(cov)
     rank = np.count_nonzero(d > np.finfo(d.dtype).eps)
-    if rank == 0:
-        # A stationary estimate (e.g. the identity baseline): every rotation is optimal for
-        # SE(3), so take R = I and only match the centroids; the scale of Sim(3) is undefined.
-        if with_scale or sigma_x > 0:
+    # positions that differ only by rounding (a chained identity far from the origin) are stationary too
+    stationary = np.sqrt(sigma_x) <= 1e-9 * (1.0 + float(np.linalg.norm(mx)))
+    if rank == 0 or stationary:
+        # A stationary estimate (e.g. the identity baseline) or reference: every rotation is
+        # optimal for SE(3) (the residuals' norms do not depend on it), so take R = I and match
+        # the centroids; the scale of Sim(3) is undefined.
+        if with_scale:
             raise TrajectoryError("alignment impossible: the positions are degenerate (all equal)")
         return np.eye(3), my - mx, 1.0
     # Rank 1 (collinear motion) leaves a rotation about the line free; the SVD solution below
