@@ -5,6 +5,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
+from adapt.mvss.pairs import ORDERS
 from mvss_geo.errors import ConfigError
 
 
@@ -65,8 +66,8 @@ class AdaptConfig:
             raise ConfigError(f"adapt config: gap ({self.gap}) and stride ({self.stride}) must be >= 1")
         if self.iou_direction not in ("both", "rt", "tr", "min"):
             raise ConfigError(f"adapt config: iou_direction must be both|rt|tr|min, got {self.iou_direction!r}")
-        if self.order not in ("sequential", "interleaved"):
-            raise ConfigError(f"adapt config: order must be sequential|interleaved, got {self.order!r}")
+        if self.order not in ORDERS:
+            raise ConfigError(f"adapt config: order must be one of {list(ORDERS)}, got {self.order!r}")
         if self.pseudo_labels not in PSEUDO_LABEL_SOURCES:
             raise ConfigError(f"adapt config: pseudo_labels must be one of {list(PSEUDO_LABEL_SOURCES)}, "
                               f"got {self.pseudo_labels!r}")

@@ -19,7 +19,7 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                         "an unknown key is an error naming it")
     g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
     g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
-    g.add_argument("--order", choices=("sequential", "interleaved"), default="sequential",
+    g.add_argument("--order", choices=("sequential", "interleaved"), default="sequential",  # adapt.mvss.pairs.ORDERS
                    help="several sequences: one after the other (paper) or one pair of each in turn")
     g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
     g.add_argument("--lr", type=float, default=None, help="Adam learning rate; if omitted: AdaptConfig.lr")
