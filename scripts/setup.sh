@@ -1,23 +1,28 @@
 #!/usr/bin/env bash
-# Idempotent set-up: system library for Open3D, a Python 3.11 venv in .venv, the CPU build of
-# torch (never a CUDA build), then this package with its test extras (editable).
+# Idempotent set-up: system packages (libusb for Open3D, the venv module where the distribution
+# ships it separately), a Python 3.11 venv in .venv, the CPU build of torch (never a CUDA build),
+# then this package with its test extras (editable).
 # Re-running it is cheap: the pip steps are skipped while pyproject.toml and this script are unchanged.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 log() { echo "[setup] $*" >&2; }
 
+apt_install() {
+    if ! command -v apt-get >/dev/null 2>&1; then
+        log "error: need the system package(s) $* but apt-get is not available"
+        return 1
+    fi
+    local SUDO=""
+    if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+    log "installing system package(s): $*"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$@" >/dev/null
+}
+
 # 1. libusb-1.0 (Open3D's shared library links against it).
 if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
-    if command -v apt-get >/dev/null 2>&1; then
-        SUDO=""
-        if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-        log "installing libusb-1.0-0 (needed by open3d)"
-        $SUDO apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null
-    else
-        log "warning: libusb-1.0 is missing and apt-get is not available; open3d will not import"
-    fi
+    apt_install libusb-1.0-0
 fi
 
 # 2. The virtual environment.
@@ -27,7 +32,12 @@ if [ -z "$PY" ]; then
 fi
 if [ ! -x .venv/bin/python ]; then
     log "creating .venv with $PY ($($PY --version 2>&1))"
-    "$PY" -m venv .venv
+    if ! "$PY" -m venv .venv; then
+        # Debian/Ubuntu ship the venv module (ensurepip) as its own package
+        rm -rf .venv
+        apt_install "$("$PY" -c 'import sys; print("python%d.%d-venv" % sys.version_info[:2])')"
+        "$PY" -m venv .venv
+    fi
 fi
 VPY=.venv/bin/python
 
@@ -39,15 +49,17 @@ if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$WANT" ] && "$VPY" -c "import torch
 fi
 
 # 3. torch 2.13.0, CPU build, FIRST: so that resolving the package below never pulls a CUDA build.
-TORCH_SPEC="torch==2.13.0"
+#    A local wheel (PIP_FIND_LINKS, /opt/wheels) if there is one, else PyTorch's CPU index.
+TORCH_ARGS=("torch==2.13.0" "--index-url" "https://download.pytorch.org/whl/cpu"
+            "--extra-index-url" "https://pypi.org/simple")
 for d in ${PIP_FIND_LINKS:-} /opt/wheels; do
     for whl in "$d"/torch-2.13.0+cpu-*.whl; do
-        if [ -f "$whl" ]; then TORCH_SPEC="$whl"; break 2; fi
+        if [ -f "$whl" ]; then TORCH_ARGS=("$whl"); break 2; fi
     done
 done
 if ! "$VPY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') and torch.version.cuda is None else 1)" 2>/dev/null; then
-    log "installing $TORCH_SPEC"
-    "$VPY" -m pip install -q "$TORCH_SPEC"
+    log "installing torch: ${TORCH_ARGS[0]}"
+    "$VPY" -m pip install -q "${TORCH_ARGS[@]}"
 fi
 "$VPY" -c "import torch, sys; sys.exit(0 if torch.version.cuda is None else 'torch is a CUDA build: ' + torch.__version__)"
 
