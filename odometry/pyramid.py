@@ -30,6 +30,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from mvss_geo.geometry import scale_intrinsics
+
 NAN = float("nan")
 
 #: free float32 buffers by shape, for the large upsampled target images. Fresh multi-megabyte
@@ -74,16 +76,6 @@ def pyr_down_depth(depth: np.ndarray, diff_m: float) -> np.ndarray:
         out = (s / np.maximum(n, 1)).astype(np.float32)
         out[(n == 0) | (hi - lo > diff_m)] = np.nan
     return out
-
-
-def upsample_K(K: np.ndarray, s: int) -> np.ndarray:
-    """Intrinsics of an image upsampled by `s` (pixel-centre convention of cv2.resize)."""
-    K = np.array(K, dtype=np.float64)
-    K[0, 0] *= s
-    K[1, 1] *= s
-    K[0, 2] = s * (K[0, 2] + 0.5) - 0.5
-    K[1, 2] = s * (K[1, 2] + 0.5) - 0.5
-    return K
 
 
 @dataclass
@@ -198,7 +190,7 @@ class FramePyramid:
                 pooled = [_take(shape) for _ in imgs]
                 imgs = [cv2.resize(im, (shape[1], shape[0]), dst=out, interpolation=cv2.INTER_LINEAR)
                         for im, out in zip(imgs, pooled)]
-                K = upsample_K(s.K, upsample)
+                K = scale_intrinsics(s.K, upsample, upsample)
             t = [o3d.core.Tensor.from_numpy(np.ascontiguousarray(im, dtype=np.float32)[..., None]) for im in imgs]
             # zero-copy tensors: `keep` holds the arrays; pooled ones go back in drop_targets
             self._target[key] = TargetLevel(t[0], t[1], t[2], t[3], t[4], t[5], o3d.core.Tensor(K), (imgs, pooled))

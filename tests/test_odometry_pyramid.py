@@ -8,7 +8,8 @@ import pytest
 from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDFrame
 from mvss_geo.geometry import pose_difference
-from odometry.pyramid import pyr_down_depth, upsample_K
+from mvss_geo.geometry import scale_intrinsics
+from odometry.pyramid import pyr_down_depth
 from odometry.registry import create
 
 
@@ -26,12 +27,12 @@ def test_pyr_down_depth_plane_holes_and_edges():
     assert set(np.unique(np.round(out, 6))) == {1.0, 2.0}
 
 
-def test_upsample_K_moves_with_the_pixels():
+def test_upsampled_K_moves_with_the_pixels():
     K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
     p = np.array([0.1, -0.05, 1.2])
     u = K @ p / p[2]
     for s in (2, 4):
-        u2 = upsample_K(K, s) @ p / p[2]
+        u2 = scale_intrinsics(K, s, s) @ p / p[2]
         assert np.allclose(u2[:2], s * (u[:2] + 0.5) - 0.5)
 
 
