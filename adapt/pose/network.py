@@ -163,11 +163,10 @@ def axisangle_to_mat(rotvec: torch.Tensor) -> torch.Tensor:
 
 def pivot_from_depth(depth_t: torch.Tensor, default_m: float = 1.0) -> torch.Tensor:
     """[B x 3] pivots (0, 0, median valid depth) of [B x 1 x H x W] target depths (default_m if none valid)."""
-    d = depth_t.reshape(depth_t.shape[0], -1)
-    out = torch.full((d.shape[0], 3), 0.0, dtype=torch.float32, device=d.device)
-    for b in range(d.shape[0]):
-        v = d[b][d[b] > 0]
-        out[b, 2] = float(v.median()) if v.numel() else default_m
+    d = depth_t.reshape(depth_t.shape[0], -1).float()
+    med = torch.nanmedian(torch.where(d > 0, d, torch.full_like(d, float("nan"))), dim=1).values
+    out = torch.zeros((d.shape[0], 3), dtype=torch.float32, device=d.device)
+    out[:, 2] = torch.nan_to_num(med, nan=default_m)
     return out
 
 
