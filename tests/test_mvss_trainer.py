@@ -131,6 +131,33 @@ def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(before.values(), fresh.net.state_dict().values()))
 
 
+def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(scene, tmp_path):
+    """An `mvss export-pose` file (no mask decoder, its own size and loss) plugs into `--pose sfm`: the
+    joint L_pose runs without the decoder, and pretraining starts from the checkpoint's weights."""
+    from adapt.mvss.sfm import SfMPairPoses
+    from adapt.pose import PoseExpNet, PoseLossConfig, TrainConfig
+    from adapt.pose.checkpoint import export_weights, save_checkpoint
+
+    torch.manual_seed(3)
+    net = PoseExpNet(n_refs=1, output_exp=True, rotation="euler", pivot="depth", symmetric=True)
+    cfg = TrainConfig(size=(64, 48), pivot="depth", symmetric=True, output_exp=False,
+                      loss=PoseLossConfig(photometric="ssim", use_exp=False, auto_mask=True))
+    save_checkpoint(tmp_path / "full.pt", net, config=cfg.to_dict())
+    export_weights(tmp_path / "full.pt", tmp_path / "small.pt")
+    prov = SfMPairPoses(options={"weights": str(tmp_path / "small.pt")})
+    assert prov.source.size == (64, 48)
+    assert (prov.loss_cfg.photometric, prov.loss_cfg.use_exp, prov.loss_cfg.auto_mask) == ("ssim", False, True)
+    loss = prov.pose_loss(scene.frames[0], scene.frames[2])
+    assert torch.isfinite(loss) and loss.requires_grad
+    start = {k: v.clone() for k, v in prov.net.state_dict().items()}
+    prov.pretrain_steps = 2
+    prov.prepare(0, scene)
+    after = prov.net.state_dict()
+    # moved by two small Adam steps from the loaded weights, not re-initialised
+    diffs = [float((after[k] - start[k]).abs().max()) for k in start if start[k].is_floating_point()]
+    assert 0 < max(diffs) < 0.05
+
+
 def test_geometric_provider_skips_pairs_over_unreliable_frames(scene, pretrained, tmp_path):
     """A tracked trajectory with one unreliable frame: every pair spanning it is skipped and counted;
     the fb check re-registers the pair (here: a fake backend that answers with gt, so it passes)."""

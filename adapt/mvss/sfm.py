@@ -43,16 +43,26 @@ class SfMPairPoses(PairPoses):
         self.pretrain_steps = int(opts.get("pretrain_steps", 0))
         self.pretrain_lr = float(opts.get("pretrain_lr", 2e-4))
         self.seed = int(opts.get("seed", 0))
+        # A checkpoint of `mvss train-pose` / `mvss export-pose` brings its own input size, loss and
+        # architecture (pivot, symmetric output, with or without the mask decoder); the joint L_pose and
+        # any pretraining use them, so an exported (decoder-less) net trains with the plain photometric loss.
+        ckpt_config: dict = {}
         if opts.get("weights"):
-            self.net, _ = load_network(Path(opts["weights"]))
+            self.net, ckpt_config = load_network(Path(opts["weights"]))
         else:
             torch.manual_seed(self.seed)
             self.net = PoseExpNet(n_refs=1, output_exp=True, rotation="euler")
         self.net.train()
-        self.source = SfMPoseSource(net=self.net, size=opts.get("size"),
+        size = opts.get("size") or ckpt_config.get("size")
+        self.source = SfMPoseSource(net=self.net, size=size,
                                     max_translation_m=opts.get("max_translation_m", 0.05),
                                     max_rotation_rad=opts.get("max_rotation_rad", 0.1))
-        self.loss_cfg = PoseLossConfig(photometric=opts.get("photometric", "l1"))
+        loss = dict(ckpt_config.get("loss") or {})
+        if "photometric" in opts:
+            loss["photometric"] = opts["photometric"]
+        if not self.net.output_exp:
+            loss["use_exp"] = False
+        self.loss_cfg = PoseLossConfig(**loss)
         self._pretrained = False
 
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
@@ -60,8 +70,13 @@ class SfMPairPoses(PairPoses):
         if self.pretrain_steps and not self._pretrained:
             from adapt.pose import TrainConfig, train_pose
 
-            res = train_pose([sequence], TrainConfig(size=self.source.size, steps=self.pretrain_steps,
-                                                     lr=self.pretrain_lr, seed=self.seed, checkpoint_every=0))
+            net = self.net
+            cfg = TrainConfig(size=self.source.size, steps=self.pretrain_steps, lr=self.pretrain_lr, seed=self.seed,
+                              checkpoint_every=0, rotation=net.rotation, pivot=net.pivot, symmetric=net.symmetric,
+                              output_exp=net.output_exp, loss=self.loss_cfg)
+            # continue from the current weights (a `weights` checkpoint), fresh optimiser
+            init = {"model": net.state_dict(), "optimizer": None, "step": 0}
+            res = train_pose([sequence], cfg, init=init)
             self.net.load_state_dict(res.net.state_dict())
             self.net.train()
         self._pretrained = True

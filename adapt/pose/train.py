@@ -129,6 +129,7 @@ def train_pose(
         cache: prepared frames to reuse (must match sequences, cfg.size and cfg.max_frames).
         init: continue from an in-memory state {"model", "optimizer", "step"} (TrainResult.state()),
             e.g. the previous stage of an online run on a longer prefix; not checked against cfg.
+            "optimizer" None: a fresh optimiser from those weights.
     """
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
@@ -138,7 +139,8 @@ def train_pose(
     step, history = 0, []
     if init is not None:
         net.load_state_dict(init["model"])
-        opt.load_state_dict(init["optimizer"])
+        if init.get("optimizer"):  # None: continue from the weights with a fresh optimiser
+            opt.load_state_dict(init["optimizer"])
         step, history = int(init["step"]), list(init.get("history", []))
     elif resume and out is not None and Path(out).exists():
         state = load_checkpoint(out)
