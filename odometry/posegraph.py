@@ -64,6 +64,8 @@ class PoseGraph(PoseSource):
         loop_min_gap: frames between a keyframe and its loop candidates.
         max_loop_candidates: registrations tried per new keyframe.
         sigma_t_m: translation sigma an edge's information is normalised to (per edge).
+        keyframe_sigma_scale: keyframe edges get sigma_t_m times this (consecutive edges spanning g
+            frames get sqrt(g) times it).
         huber_k / cauchy_k: robust kernel widths (whitened units).
         final_lm: run a final Levenberg-Marquardt over the whole graph.
         anchor: optional second, drift-poor tracker run on every frame ("kiss": KISS-ICP with
@@ -81,7 +83,8 @@ class PoseGraph(PoseSource):
                  loop_angle_rad: float = 0.5, loop_min_gap: int = 30, max_loop_candidates: int = 2,
                  sigma_t_m: float = 0.003, huber_k: float = 3.0, cauchy_k: float = 1.0, final_lm: bool = True,
                  anchor: Optional[str] = None, anchor_options: Optional[dict] = None, anchor_sigma_t_m: float = 0.003,
-                 anchor_sigma_r_rad: float = 0.002, keyframe_frontend_options: Optional[dict] = DEFAULT_KEYFRAME_FRONTEND):
+                 anchor_sigma_r_rad: float = 0.002, keyframe_frontend_options: Optional[dict] = DEFAULT_KEYFRAME_FRONTEND,
+                 keyframe_sigma_scale: float = 1.0):
         if frontend == "posegraph":
             raise ConfigError("posegraph: the front end cannot be posegraph itself")
         opts = dict(DEFAULT_FRONTEND if frontend_options is None and frontend == "rgbd" else (frontend_options or {}))
@@ -106,6 +109,9 @@ class PoseGraph(PoseSource):
         self.huber_k = float(huber_k)
         self.cauchy_k = float(cauchy_k)
         self.final_lm = bool(final_lm)
+        if not keyframe_sigma_scale > 0:
+            raise ConfigError(f"posegraph: keyframe_sigma_scale must be > 0, got {keyframe_sigma_scale}")
+        self.keyframe_sigma_scale = float(keyframe_sigma_scale)
         if anchor not in (None, "", "kiss"):
             raise ConfigError(f"posegraph: anchor must be 'kiss' or None, got {anchor!r}")
         self.anchor = anchor or None
@@ -245,7 +251,7 @@ class PoseGraph(PoseSource):
                         cur_kf = kfe.prepare(frame, i)
                     rk = kfe.register(cur_kf, kept[k], se3_inv(est[k]) @ T_cur, gap=i - k)
                     if rk.valid:
-                        add(new, i, k, rk.T_b_a, self._noise(rk, "huber"), "key")
+                        add(new, i, k, rk.T_b_a, self._noise(rk, "huber", self.keyframe_sigma_scale), "key")
                 if is_kf and kf in anchor_pose and i in anchor_pose:
                     add(new, i, kf, se3_inv(anchor_pose[kf]) @ anchor_pose[i], anchor_noise, "anchor")
                 if is_kf:

@@ -36,6 +36,8 @@ def test_create_unknown_and_bad_options():
         create("rgbd", criteria={"min_fitnes": 0.2})
     with pytest.raises(ConfigError, match="front end"):
         create("posegraph", frontend="kiss")
+    with pytest.raises(ConfigError, match="keyframe_sigma_scale"):
+        create("posegraph", keyframe_sigma_scale=0)
     with pytest.raises(TypeError):
         create("icp", no_such_option=1)
 
