@@ -1,9 +1,13 @@
 """The pose-source interface shared by geometric and learned backends."""
 from __future__ import annotations
 
+import functools
+import os
+import sys
 from abc import ABC, abstractmethod
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Iterator, Optional
 
 import numpy as np
 
@@ -64,14 +68,58 @@ class Trajectory:
         return [(i, r) for i, r in enumerate(self.reasons) if not self.valid[i]]
 
 
+@contextmanager
+def open3d_threads(n: int) -> Iterator[None]:
+    """Limit Open3D's CPU thread pool (oneTBB, which OMP_NUM_THREADS does not reach) to `n` threads
+    inside the block (n <= 0: leave Open3D's own setting), restoring the previous limit afterwards.
+
+    Why a limit at all: Open3D's parallel reductions (the odometry kernels' normal equations) sum in
+    a thread-dependent order; the last-bit differences change which pixel the nearest-pixel lookup
+    picks, and on hard pairs the same registration then ends millimetres apart from run to run (a
+    tote pair: 4.6 mm). One thread makes every backend return the same trajectory on every run.
+    """
+    o3d = sys.modules.get("open3d")  # only when a backend has imported it: this module stays light
+    if n <= 0 or o3d is None:
+        yield
+        return
+    previous = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(int(n))
+    try:
+        yield
+    finally:
+        default = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        o3d.utility.set_max_threads(0 if previous >= (default or 1) else previous)
+
+
+def _with_open3d_threads(method):
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with open3d_threads(self.open3d_threads):
+            return method(self, *args, **kwargs)
+    wrapper._open3d_threads = True
+    return wrapper
+
+
 class PoseSource(ABC):
     """A backend that estimates camera poses from RGB-D frames.
 
     Subclasses implement `estimate` (one relative pose) and `track` (a whole
     sequence). Constructed by name through `odometry.registry.create(name, **options)`.
+
+    `open3d_threads` (class default 1; set it on an instance): Open3D's thread limit while the
+    backend's `estimate` / `track` run (see `open3d_threads`): 1 = deterministic results; 0 = Open3D's
+    default (every core, run-to-run differences of up to millimetres on hard frame pairs).
     """
 
     name: str = "base"
+    open3d_threads: int = 1
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        for meth in ("estimate", "track"):
+            f = cls.__dict__.get(meth)
+            if f is not None and not getattr(f, "__isabstractmethod__", False) and not getattr(f, "_open3d_threads", False):
+                setattr(cls, meth, _with_open3d_threads(f))
 
     @abstractmethod
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
