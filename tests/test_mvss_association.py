@@ -160,3 +160,7 @@ def test_table_prior_moves_segments_on_the_plane_to_background():
     lab[30:45, 35:60] = 2          # a piece of the table the network took for an object
     out = table_prior(lab, depth, K)
     assert (out[10:30, 10:25] == 1).all() and (out[30:45, 35:60] == 0).all()
+    # a second box the network missed (background in the pseudo-labels): ignored, not background
+    depth[35:45, 5:15] = Z - 0.05
+    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02)
+    assert (out[35:45, 5:15] == -1).all() and (out[30:45, 35:60] == 2).all() and (out[0:5] == 0).all()

@@ -79,3 +79,28 @@ def test_dense_loss_shared_and_per_anchor_negatives_agree_on_average():
     shared = [dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(s)).item() for s in range(3)]
     per = dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(0), per_anchor_negatives=True).item()
     assert abs(sum(shared) / 3 - per) < 0.1 * per
+
+
+def test_mvss_loss_background_pair_is_one_more_positive():
+    lab = _labels()
+    e_r = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)
+    e_t = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)
+    # 3 pairs (background + 2 objects) = 6 anchors, each: positive logit 2, 4 orthogonal others; / K = 2 objects
+    with_bg = mvss_loss(e_r, e_t, lab, lab, background_pair=True)
+    assert with_bg.item() == pytest.approx(3 * math.log(1 + 4 * math.exp(-2.0)), abs=1e-4)
+    # as a negative only, the two (aligned) backgrounds make every object anchor's denominator no worse
+    assert mvss_loss(e_r, e_t, lab, lab).item() == pytest.approx(2 * math.log(1 + 4 * math.exp(-2.0)), abs=1e-4)
+
+
+def test_dense_loss_background_anchors_pull_the_background_together():
+    lab = _labels()
+    e = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)
+    noisy_bg = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.4, seed=4)
+    e = torch.where(lab == 0, noisy_bg, e).requires_grad_(True)  # objects exact, background spread
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    assert dense_loss(e, e.detach(), lab, lab, generator=g()).item() == 0.0  # objects only: no hard anchor
+    loss = dense_loss(e, e.detach(), lab, lab, generator=g(), background_anchors=True)
+    assert loss.item() > 0
+    loss.backward()
+    grad = e.grad.abs().sum(0)
+    assert grad[lab == 0].sum() > 0 and grad[lab > 0].sum() == 0  # only background anchors carry gradient

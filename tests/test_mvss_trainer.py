@@ -68,7 +68,7 @@ def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
     assert len(recs) == 3 == res.steps
     trained = [r for r in recs if r["losses"]]
     assert trained and res.trained == len(trained)
-    assert set(trained[0]["losses"]) == {"intra", "mvss", "dense"}
+    assert set(trained[0]["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
     assert all(r["matched"] >= 1 for r in trained)
     changed = sum(float((a - b).abs().sum()) for a, b in zip(before, seg.network.state_dict().values()))
     assert changed > 0
@@ -78,6 +78,10 @@ def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
     seg2 = _segmenter(pretrained)
     adapt([scene], seg2, cfg.replace(w_dense=0.0), out_dir=tmp_path / "nodense")
     assert all("dense" not in r["losses"] for r in read_log(tmp_path / "nodense" / "log.jsonl"))
+    # the paper's method: no background term
+    seg3 = _segmenter(pretrained)
+    adapt([scene], seg3, AdaptConfig.paper(pose="gt", gap=3, max_pairs_per_sequence=2), out_dir=tmp_path / "paper")
+    assert all(set(r["losses"]) <= {"intra", "mvss", "dense"} for r in read_log(tmp_path / "paper" / "log.jsonl"))
 
 
 def test_repeated_step_on_one_pair_lowers_its_loss(scene, pretrained):
@@ -212,3 +216,34 @@ def test_geometric_pseudo_labels_train_on_the_views_own_depth_segments(scene, pr
     assert res.trained >= 1
     with pytest.raises(ConfigError, match="pseudo_labels"):
         AdaptConfig(pseudo_labels="teacher")
+
+
+def test_ema_teacher_follows_the_network_and_resumes_exactly(scene, pretrained, tmp_path):
+    """Mean teacher: after one step teacher = m * before + (1 - m) * network; its state is checkpointed."""
+    from adapt.mvss.pairs import FramePair
+    from adapt.mvss.trainer import MVSSTrainer
+    from adapt.preprocess import frame_to_tensors
+
+    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32, ema_teacher=0.75,
+                      w_intra_background=1.0, dense_background_anchors=True, mvss_background_pair=True)
+    tr = MVSSTrainer(_segmenter(pretrained), cfg)
+    tr.poses.prepare(0, scene)
+    frames = (scene[5], scene[8])
+    rec = tr.train_pair(FramePair(0, 5, 8), scene, frames, tuple(frame_to_tensors(f, SIZE) for f in frames))
+    assert set(rec["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
+    net, teacher = tr.network.state_dict(), tr.teacher.state_dict()
+    for k, before in pretrained.items():
+        if before.dtype.is_floating_point:
+            assert torch.allclose(teacher[k], 0.75 * before + 0.25 * net[k], atol=1e-6)
+    assert any(not torch.equal(teacher[k], net[k]) for k in net)
+    # resume mid-run (teacher included) gives the uninterrupted run's weights
+    cfg = cfg.replace(max_pairs_per_sequence=4, checkpoint_every=2, lr=1e-4)
+    full = _segmenter(pretrained)
+    adapt([scene], full, cfg, out_dir=tmp_path / "full")
+    adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "part", stop_after=2)
+    again = _segmenter(pretrained)
+    adapt([scene], again, cfg, out_dir=tmp_path / "part")
+    for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ConfigError, match="ema_teacher"):
+        AdaptConfig(ema_teacher=1.0)

@@ -1,8 +1,9 @@
 """The paper's Table I / Table II on the synthetic target benchmark (`mvss compare`).
 
 Rows (Table I): the pretrained network, the supervised network (trained with
-target labels, D's checkpoint), MVSS self-supervised with each pose source, and
-MVSS without the dense loss. Table II: MVSS with the default pose source at
+target labels, D's checkpoint), MVSS self-supervised with each pose source, MVSS
+as published (`AdaptConfig.paper()`, without this repository's background terms)
+and MVSS without the dense loss. Table II: MVSS with the default pose source at
 several frame gaps. Every MVSS row adapts the pretrained network in one online
 pass over the "adapt" scenes (all of them, one after the other) and is
 evaluated on those scenes and on the held-out target scenes (never seen).
@@ -24,7 +25,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter
-from adapt.mvss.config import AdaptConfig
+from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
 from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
 from adapt.mvss.trainer import adapt
 from mvss_geo.errors import ConfigError
@@ -49,6 +50,7 @@ class CompareConfig:
     default_pose: str = "posegraph"
     gaps: tuple[int, ...] = (1, 10, 16)
     no_dense: bool = True
+    paper_row: bool = True      # MVSS as published (AdaptConfig.paper(), default pose) next to this repository's default
     eval_every: int = 4
     eval_max_frames: Optional[int] = 16
     weights: Optional[str] = None
@@ -115,6 +117,8 @@ def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
     rows: list[tuple[str, Optional[dict]]] = [("pretrained", None), ("supervised", None)]
     for p in cfg.poses:
         rows.append((f"mvss-{p}", {"pose": p}))
+    if cfg.paper_row:
+        rows.append((f"mvss-{cfg.default_pose}-paper", {"pose": cfg.default_pose, **PAPER_OVERRIDES}))
     if cfg.no_dense:
         rows.append((f"mvss-{cfg.default_pose}-nodense", {"pose": cfg.default_pose, "w_dense": 0.0}))
     default_gap = AdaptConfig().gap
@@ -189,7 +193,7 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
     """What a finished row depends on: a row stays valid when only the list of rows changes
     (and only the supervised row depends on the supervised checkpoint)."""
     d = cfg.to_dict()
-    for k in ("poses", "gaps", "no_dense", "default_pose", "overlays", "ate_poses"):
+    for k in ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses"):
         d.pop(k)
     if name != "supervised":
         d.pop("supervised_weights")

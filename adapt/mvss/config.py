@@ -9,13 +9,17 @@ from adapt.mvss.pairs import ORDERS
 from mvss_geo.errors import ConfigError
 
 
+#: the options whose defaults differ from the paper, at the paper's values (AdaptConfig.paper())
+PAPER_OVERRIDES = {"dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0}
+
 #: where the pseudo-labels of each view come from (see AdaptConfig.pseudo_labels)
 PSEUDO_LABEL_SOURCES = ("network", "geometric", "oracle")
 
 
 @dataclass
 class AdaptConfig:
-    """Every knob of `adapt.mvss.trainer.adapt` (defaults: the paper, section IV-B, unless noted)."""
+    """Every knob of `adapt.mvss.trainer.adapt` (defaults: the paper, section IV-B, unless noted;
+    `AdaptConfig.paper()` gives the paper's method exactly)."""
 
     # --- pose source
     pose: str = "posegraph"            # gt | posegraph | rgbd | icp | kiss | model | sfm
@@ -34,6 +38,11 @@ class AdaptConfig:
                                        # oracle (the frames' ground-truth labels: a diagnostic ceiling, NOT label-free)
     pseudo_label_clustering: dict = field(default_factory=dict)  # mean-shift overrides for the pseudo-labels only
     table_prior: bool = False          # segments lying mostly on the dominant plane -> background (adapt/mvss/pseudo.py)
+    background_ignore_above_m: float = 0.02  # > 0: pseudo-label background pixels this high above the table plane
+                                       # become ignore (objects the clustering missed); not in the paper (paper: 0).
+                                       # Default measured, docs/adaptation.md "Why self-training degraded the network"
+    ema_teacher: float = 0.0           # > 0: pseudo-labels from an EMA ("mean teacher") copy of the network with this
+                                       # momentum (not in the paper; 0 = the trained network itself, as the paper)
     # --- association
     iou_threshold: float = 0.2         # lambda
     iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min
@@ -41,6 +50,8 @@ class AdaptConfig:
     w_mvss: float = 0.3
     w_dense: float = 0.3
     w_intra: float = 10.0
+    w_intra_background: float = 10.0   # extra L_intra on the background pixels alone: keeps the table one compact
+                                       # cluster (not in the paper: 0; measured default, docs/adaptation.md)
     w_inter: float = 0.0               # UCN inter-cluster loss on the associated pseudo-labels (the paper: off)
     inter_delta: float = 0.5
     w_pose: float = 10.0               # sfm only
@@ -49,6 +60,10 @@ class AdaptConfig:
     dense_negatives: int = 256
     dense_hard_threshold: float = 0.99
     dense_per_anchor_negatives: bool = False  # True: ReCo's anchors x negatives keys (slower, same expectation)
+    dense_background_anchors: bool = True   # background is an anchor segment of L_dense too, as the published code
+                                            # (paper eq. 7 / REFERENCE.md: objects only = False); measured default
+    mvss_background_pair: bool = False  # the two backgrounds are a positive pair in L_mvss (published code; measured
+                                        # worse here, docs/adaptation.md)
     intra_alpha: float = 0.02
     intra_pixels: int = 1000
     # --- optimiser
@@ -73,11 +88,22 @@ class AdaptConfig:
                               f"got {self.pseudo_labels!r}")
         if self.pose_check not in ("trajectory", "fb"):
             raise ConfigError(f"adapt config: pose_check must be trajectory|fb, got {self.pose_check!r}")
+        if self.w_intra_background < 0 or self.background_ignore_above_m < 0:
+            raise ConfigError(f"adapt config: w_intra_background ({self.w_intra_background}) and "
+                              f"background_ignore_above_m ({self.background_ignore_above_m}) must be >= 0")
+        if not 0.0 <= self.ema_teacher < 1.0:
+            raise ConfigError(f"adapt config: ema_teacher must be in [0, 1), got {self.ema_teacher}")
         if not self.lr > 0:
             raise ConfigError(f"adapt config: lr must be > 0, got {self.lr}")
         self.betas = tuple(self.betas)
         if self.size is not None:
             self.size = (int(self.size[0]), int(self.size[1]))
+
+    @classmethod
+    def paper(cls, **changes: Any) -> "AdaptConfig":
+        """The paper's method as published (section IV-B, REFERENCE.md section 3): the defaults without
+        this repository's background terms (`PAPER_OVERRIDES`), plus `changes`."""
+        return cls.from_dict({**cls().to_dict(), **PAPER_OVERRIDES, **changes})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "AdaptConfig":

@@ -19,6 +19,12 @@ object pair (the same k in both views), -1 ignore.
   it; one set per object shared by its anchors, or one set per anchor as ReCo's
   code with `per_anchor_negatives`), cross-entropy with temperature tau. As in ReCo, prototype and negatives
   are keys without gradient; the anchors carry it.
+
+Published code vs paper (ma-wenxuan/MVSS, `compute_reco_loss` / its SimCLR term): the code also uses
+the background as an anchor segment of L_dense and the two backgrounds as a positive pair of L_mvss.
+`background_anchors` / `background_pair` switch these on (off = the paper's text). Without a
+background anchor nothing pulls the background's pixels together: it spreads in embedding space and
+mean shift cuts the table into large false objects (docs/adaptation.md, 2026-12-13).
 """
 from __future__ import annotations
 
@@ -46,13 +52,16 @@ def segment_means(feats: torch.Tensor, labels: torch.Tensor, n_segments: int) ->
 
 
 def mvss_loss(
-    emb_r: torch.Tensor, emb_t: torch.Tensor, labels_r: torch.Tensor, labels_t: torch.Tensor, tau: float = 0.5
+    emb_r: torch.Tensor, emb_t: torch.Tensor, labels_r: torch.Tensor, labels_t: torch.Tensor, tau: float = 0.5,
+    background_pair: bool = False,
 ) -> torch.Tensor:
     """L_mvss, NT-Xent over the object means of both views (paper eqs. 4-5).
 
     Args:
         emb_r, emb_t: D x H x W embeddings of the reference and target views.
         labels_r, labels_t: H x W int pseudo-labels (0 background, 1..K pairs, -1 ignore).
+        background_pair: the two background means are one more positive pair (anchors too, as
+            the published code's SimCLR over all cluster means) instead of negatives only.
     Returns:
         Scalar loss; 0 (still attached to the graph) when no pair is present in both views.
     """
@@ -65,14 +74,21 @@ def mvss_loss(
     k = len(pairs)
     if k == 0:
         return emb_r.sum() * 0.0 + emb_t.sum() * 0.0
-    z = [mean_r[pairs], mean_t[pairs]]
-    z += [mean_r[:1]] if cnt_r[0] > 0 else []
-    z += [mean_t[:1]] if cnt_t[0] > 0 else []
+    if background_pair and cnt_r[0] > 0 and cnt_t[0] > 0:
+        pairs = torch.cat([pairs.new_zeros(1), pairs])   # background: pair number 0, an anchor like the objects
+        z = [mean_r[pairs], mean_t[pairs]]
+        n_anchor_pairs = k + 1
+    else:
+        z = [mean_r[pairs], mean_t[pairs]]
+        z += [mean_r[:1]] if cnt_r[0] > 0 else []
+        z += [mean_t[:1]] if cnt_t[0] > 0 else []
+        n_anchor_pairs = k
     z = F.normalize(torch.cat(z), dim=1)
     logits = z @ z.t() / tau
     logits = logits.masked_fill(torch.eye(len(z), dtype=torch.bool), float("-inf"))
-    anchors = torch.arange(2 * k)
-    positives = torch.cat([torch.arange(k, 2 * k), torch.arange(k)])
+    m = n_anchor_pairs
+    anchors = torch.arange(2 * m)
+    positives = torch.cat([torch.arange(m, 2 * m), torch.arange(m)])
     return F.cross_entropy(logits[anchors], positives, reduction="sum") / k
 
 
@@ -87,6 +103,7 @@ def dense_loss(
     hard_threshold: float = 0.99,
     generator: Optional[torch.Generator] = None,
     per_anchor_negatives: bool = False,
+    background_anchors: bool = False,
 ) -> torch.Tensor:
     """L_dense, pixel-to-region contrast over the matched objects (paper eqs. 6-7).
 
@@ -95,6 +112,9 @@ def dense_loss(
     per_anchor_negatives: draw `n_negatives` for every anchor (ReCo's code: anchors x negatives
         keys, ~25 ms of gathering per object on one core) instead of one set of `n_negatives`
         shared by the object's anchors (default: the same expected loss, 20x cheaper).
+    background_anchors: the background (label 0) is an anchor segment too: its hard pixels are
+        pulled to the background prototype and pushed from the objects (the published code's
+        `compute_reco_loss` loops over every segment, background included). False: objects only.
     Returns:
         Scalar loss averaged over the objects that have hard pixels; 0 when none has.
     """
@@ -114,7 +134,7 @@ def dense_loss(
         starts = torch.cumsum(counts.long(), 0) - counts.long()
     present = torch.nonzero(counts > 0).flatten()
     losses = []
-    for obj in present[present >= 1].tolist():
+    for obj in (present if background_anchors else present[present >= 1]).tolist():
         others = present[present != obj]
         members = order[starts[obj]: starts[obj] + int(counts[obj])]
         hard = members[sim_to_own[members] < hard_threshold]

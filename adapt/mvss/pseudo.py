@@ -16,6 +16,8 @@ the plane becomes background. Geometry only, no labels.
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 
 from mvss_geo.geometric_segmenter import GeometricSegmenter
@@ -32,22 +34,66 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
                              np.asarray(K, dtype=np.float64)).astype(np.int64)
 
 
+def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
+              max_points: int = 4000) -> Optional[np.ndarray]:
+    """RANSAC plane (a, b, c, d), unit normal, camera origin on the positive side; None below 3 points.
+
+    numpy and seeded, so it is bit-reproducible (open3d's `segment_plane`, used by the geometric
+    segmenter, runs its hypotheses in parallel and is not: a resumed adaptation run would differ).
+    Hypotheses are scored on at most `max_points` points (a seeded subsample); the best plane is
+    refined by least squares on its inliers among all points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 3:
+        return None
+    rng = np.random.default_rng(int(seed))
+    sub = pts if len(pts) <= max_points else pts[rng.choice(len(pts), max_points, replace=False)]
+    tri = sub[rng.integers(0, len(sub), (iterations, 3))]                 # iterations x 3 x 3
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    if not ok.any():
+        return None
+    n, tri = n[ok] / norm[ok, None], tri[ok]
+    d = -(n * tri[:, 0]).sum(1)
+    inliers = (np.abs(sub @ n.T + d) <= dist_m).sum(0)
+    best = int(np.argmax(inliers))
+    plane = np.append(n[best], d[best])
+    close = np.abs(pts @ plane[:3] + plane[3]) <= dist_m
+    if close.sum() >= 3:                                                  # least-squares refinement
+        c = pts[close].mean(0)
+        normal = np.linalg.svd(pts[close] - c, full_matrices=False)[2][-1]
+        plane = np.append(normal, -normal @ c)
+    plane /= np.linalg.norm(plane[:3]) + 1e-12
+    if plane[3] < 0:
+        plane = -plane
+    return plane
+
+
 def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
-                max_share: float = 0.5, seed: int = 0) -> np.ndarray:
-    """H x W labels with every segment that lies mostly on/below the dominant plane set to 0."""
+                max_share: float = 0.5, seed: int = 0, objects_to_background: bool = True,
+                ignore_background_above_m: float = 0.0) -> np.ndarray:
+    """H x W labels cleaned with the dominant (table) plane of the view's depth.
+
+    objects_to_background: every segment lying mostly on/below the plane is set to 0.
+    ignore_background_above_m: > 0: background pixels higher than this above the plane (objects the
+        clustering missed, merged into the table) become -1 (ignored), so that the background the
+        losses see is the table itself.
+    """
     xyz = backproject(depth_m, K)
     valid = depth_m > 0
-    plane = GeometricSegmenter(plane_dist_m=plane_dist_m, seed=seed).fit_plane(xyz[valid])
+    plane = fit_plane(xyz[valid], plane_dist_m, seed=seed)
     if plane is None:
         return labels
-    on_plane = valid & ((xyz @ plane[:3] + plane[3]) <= plane_dist_m)
+    height = xyz @ plane[:3] + plane[3]
+    on_plane = valid & (height <= plane_dist_m)
     out = labels.copy()
-    ids = labels[labels > 0]
-    if ids.size == 0:
-        return out
-    n = int(labels.max()) + 1
-    total = np.bincount(labels[labels > 0], minlength=n)
-    flat = np.bincount(labels[(labels > 0) & on_plane], minlength=n)
-    share = np.where(total > 0, flat / np.maximum(total, 1), 0.0)
-    out[(labels > 0) & (share[np.maximum(labels, 0)] > max_share)] = 0
+    if objects_to_background and (labels > 0).any():
+        n = int(labels.max()) + 1
+        total = np.bincount(labels[labels > 0], minlength=n)
+        flat = np.bincount(labels[(labels > 0) & on_plane], minlength=n)
+        share = np.where(total > 0, flat / np.maximum(total, 1), 0.0)
+        out[(labels > 0) & (share[np.maximum(labels, 0)] > max_share)] = 0
+    if ignore_background_above_m > 0:
+        out[(out == 0) & valid & (height > ignore_background_above_m)] = -1
     return out

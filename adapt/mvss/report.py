@@ -85,7 +85,8 @@ def plot_f_per_row(rows: list[dict], path: Path) -> None:
 def plot_ate(rows: list[dict], path: Path, ate_only: list[dict] = ()) -> None:
     plt = _plt()
     vals = {r["name"].replace("mvss-", ""): r["ate_m"] for r in rows
-            if r.get("ate_m") is not None and "gap" not in r["name"] and "nodense" not in r["name"]}
+            if r.get("ate_m") is not None and "gap" not in r["name"] and "nodense" not in r["name"]
+            and "paper" not in r["name"]}
     vals.update({a["pose"]: a["ate_m"] for a in ate_only if a["ate_m"] is not None})
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.bar(list(vals), [100 * v for v in vals.values()])

@@ -3,16 +3,20 @@
 One step, for the pair (r, t = r + gap) of a sequence:
   1. pose        T_t_r from the pose provider; a pair that fails its check is skipped (counted);
   2. forward     embeddings of both views (one batch of 2, with gradient);
-  3. clustering  pseudo-labels: mean shift of the (detached) embeddings of each view;
+  3. clustering  pseudo-labels: mean shift of the (detached) embeddings of each view (or of an EMA
+                 "mean teacher" copy of the network, `ema_teacher`), optionally cleaned with the
+                 table plane (`table_prior`, `background_ignore_above_m`);
   4. association reprojection + IoU + Hungarian (mvss_geo.association): pairs, ignore masks;
-  5. losses      10 L_intra + 0.3 L_mvss + 0.3 L_dense (+ 10 L_pose for sfm), each switchable off;
-  6. step        Adam.
+  5. losses      10 L_intra + 0.3 L_mvss + 0.3 L_dense (+ 10 L_pose for sfm), each switchable off,
+                 (+ w_intra_background * L_intra on the background alone; not in the paper);
+  6. step        Adam (then the teacher update, if any).
 
 The pseudo-labels come from the same forward pass as the trained embeddings:
 the network is kept in eval mode during adaptation (GroupNorm in the small
 network does not care; BatchNorm in "ucn" keeps its running statistics, as a
 batch of two would ruin them), so a separate no-grad pass would give exactly the
-same embeddings at twice the cost.
+same embeddings at twice the cost (with `ema_teacher` the pseudo-labels come from the teacher's
+own no-grad pass).
 
 Determinism: every random draw (clustering seeds, loss pixel samples) is seeded
 from (config.seed, step), so a run resumed from a checkpoint repeats the
@@ -21,6 +25,7 @@ uninterrupted run exactly.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import logging
 import resource
@@ -124,6 +129,11 @@ class MVSSTrainer:
         self.optimizer = torch.optim.Adam(groups, lr=config.lr, betas=tuple(config.betas),
                                           weight_decay=config.weight_decay)
         self.network.eval()  # see the module docstring
+        self.teacher = None
+        if config.ema_teacher > 0:
+            self.teacher = copy.deepcopy(self.network).eval()
+            for p in self.teacher.parameters():
+                p.requires_grad_(False)
         self.step_index = 0
         self.result = AdaptResult()
 
@@ -158,7 +168,13 @@ class MVSSTrainer:
                 losses["pose"] = float(pose_l.detach())
         else:
             with timer("forward"):
-                emb = self.network(torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]]))
+                rgb, xyz = torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]])
+                emb = self.network(rgb, xyz)
+                if self.teacher is not None:
+                    with torch.no_grad():
+                        emb_pl = self.teacher(rgb, xyz)
+                else:
+                    emb_pl = emb
             with timer("clustering"):
                 if cfg.pseudo_labels == "oracle":
                     if any("labels" not in x for x in (x_r, x_t)):
@@ -173,12 +189,14 @@ class MVSSTrainer:
                 else:
                     opts = {**self.segmenter.clustering.to_dict(), **cfg.pseudo_label_clustering}
                     opts.pop("seed", None)
-                    lab = [mean_shift_cluster(emb[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
+                    lab = [mean_shift_cluster(emb_pl[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
                            for i, x in enumerate((x_r, x_t))]
-                if cfg.table_prior:
+                if cfg.table_prior or cfg.background_ignore_above_m > 0:
                     from adapt.mvss.pseudo import table_prior
 
-                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
+                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31,
+                                       objects_to_background=cfg.table_prior,
+                                       ignore_background_above_m=cfg.background_ignore_above_m)
                            for i, (lb, x) in enumerate(zip(lab, (x_r, x_t)))]
             with timer("association"):
                 depth_r, depth_t = x_r["xyz"][2].numpy(), x_t["xyz"][2].numpy()
@@ -201,6 +219,8 @@ class MVSSTrainer:
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
                 self.optimizer.step()
+                if self.teacher is not None:
+                    self._update_teacher()
         rec["losses"] = losses
         rec["total"] = float(total.detach()) if total is not None else None
         rec["skipped_pose_so_far"] = self.result.skipped_pose
@@ -208,6 +228,16 @@ class MVSSTrainer:
         self.step_index += 1
         self.result.steps += 1
         return rec
+
+    @torch.no_grad()
+    def _update_teacher(self) -> None:
+        """teacher <- m * teacher + (1 - m) * network, parameters and buffers (mean teacher)."""
+        m = self.config.ema_teacher
+        for t, s in zip(self.teacher.state_dict().values(), self.network.state_dict().values()):
+            if t.dtype.is_floating_point:
+                t.mul_(m).add_(s.detach(), alpha=1.0 - m)
+            else:
+                t.copy_(s)
 
     def _losses(self, emb: torch.Tensor, assoc, pose_l) -> tuple[torch.Tensor, dict]:
         cfg = self.config
@@ -218,15 +248,20 @@ class MVSSTrainer:
         if cfg.w_intra > 0:
             terms["intra"] = (cfg.w_intra, intra_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.intra_alpha,
                                                               cfg.intra_pixels, generator=gen))
+        if cfg.w_intra_background > 0:
+            bg_only = torch.stack([torch.where(lab_r > 0, -1, lab_r), torch.where(lab_t > 0, -1, lab_t)])
+            terms["intra_bg"] = (cfg.w_intra_background, intra_cluster_loss(emb, bg_only, cfg.intra_alpha,
+                                                                             cfg.intra_pixels, generator=gen))
         if cfg.w_inter > 0:
             terms["inter"] = (cfg.w_inter, inter_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.inter_delta,
                                                               cfg.intra_pixels, generator=gen))
         if cfg.w_mvss > 0:
-            terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau))
+            terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau, cfg.mvss_background_pair))
         if cfg.w_dense > 0:
             terms["dense"] = (cfg.w_dense, dense_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau, cfg.dense_anchors,
                                                       cfg.dense_negatives, cfg.dense_hard_threshold, gen,
-                                                      cfg.dense_per_anchor_negatives))
+                                                      cfg.dense_per_anchor_negatives,
+                                                      cfg.dense_background_anchors))
         if pose_l is not None:
             terms["pose"] = (cfg.w_pose, pose_l)
         if not terms:
@@ -240,6 +275,7 @@ class MVSSTrainer:
         return {
             "step": self.step_index, "done": done, "optimizer": self.optimizer.state_dict(),
             "poses": self.poses.state_dict(), "config": self.config.to_dict(),
+            "teacher": self.teacher.state_dict() if self.teacher is not None else None,
             "counters": {"steps": r.steps, "trained": r.trained, "skipped_pose": r.skipped_pose,
                          "skipped_no_match": r.skipped_no_match, "matched_total": r.matched_total},
         }
@@ -252,6 +288,8 @@ class MVSSTrainer:
                               f"{ {k: (theirs.get(k), mine.get(k)) for k in diff} } (checkpoint, now)")
         self.optimizer.load_state_dict(state["optimizer"])
         self.poses.load_state_dict(state.get("poses") or {})
+        if self.teacher is not None:
+            self.teacher.load_state_dict(state["teacher"])
         self.step_index = int(state["step"])
         for k, v in (state.get("counters") or {}).items():
             setattr(self.result, k, v)
