@@ -96,7 +96,9 @@ def test_compare_tiny(tmp_path, tiny_ckpt):
                "--supervised-weights", tiny_ckpt, "--no-progress"])
     assert rc == 0
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert [r["name"] for r in rep["rows"]] == ["pretrained", "supervised", "mvss-gt", "mvss-gt-gap2"]
+    assert [r["name"] for r in rep["rows"]] == ["pretrained", "supervised", "mvss-gt", "mvss-gt-paper", "mvss-gt-gap2"]
+    paper = next(r for r in rep["rows"] if r["name"] == "mvss-gt-paper")["adapt_config"]
+    assert paper["w_intra_background"] == 0 and not paper["dense_background_anchors"]
     assert (tmp_path / "report.md").read_text().startswith("# MVSS comparison")
     assert (tmp_path / "f_per_row.png").is_file() and (tmp_path / "gap_sweep.png").is_file()
     assert "Table II" in (tmp_path / "report.md").read_text()
@@ -118,3 +120,26 @@ def test_adapt_pose_option_reaches_the_pose_provider(tmp_path, tiny_ckpt, capsys
     out = tmp_path / "c"
     assert main(base + ["--pose", "rgbd", "-o", "downsample=2", "--out", str(out)]) == 0
     assert json.loads((out / "config.json").read_text())["pose_options"] == {"downsample": 2}
+
+
+def test_background_term_flags_map_to_the_adapt_config():
+    import argparse
+
+    from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
+    from mvss_geo.cli.adapt import add_adapt_options, config_from_args
+    from mvss_geo.cli.compare import add_arguments, build_config
+    from mvss_geo.errors import ConfigError
+
+    p = argparse.ArgumentParser()
+    add_adapt_options(p)
+    assert config_from_args(p.parse_args([])) == AdaptConfig()
+    paper = config_from_args(p.parse_args(["--paper-losses"]))
+    assert all(getattr(paper, k) == v for k, v in PAPER_OVERRIDES.items())
+    cfg = config_from_args(p.parse_args(["--background-intra", "5", "--background-ignore-above", "0",
+                                         "--ema-teacher", "0.9"]))
+    assert (cfg.w_intra_background, cfg.background_ignore_above_m, cfg.ema_teacher) == (5.0, 0.0, 0.9)
+    c = argparse.ArgumentParser()
+    add_arguments(c)
+    assert build_config(c.parse_args(["--out", "x", "--adapt-option", "ema_teacher=0.9"])).adapt["ema_teacher"] == 0.9
+    with pytest.raises(ConfigError, match="no_such_option"):
+        build_config(c.parse_args(["--out", "x", "--adapt-option", "no_such_option=1"]))

@@ -38,6 +38,16 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="pseudo-labels of each view: the network's own mean-shift clusters (paper) or the "
                         "geometric segmentation of its depth (table plane + 3D clustering; not in the paper); oracle = "
                         "the ground-truth labels, a diagnostic ceiling that is not self-supervised")
+    g.add_argument("--paper-losses", action="store_true",
+                   help="the paper's losses exactly: no background intra term, no background anchors in L_dense, "
+                        "no ignoring of raised background (this repository's defaults add them: docs/adaptation.md)")
+    g.add_argument("--background-intra", type=float, default=None, metavar="W",
+                   help="weight of the extra intra-cluster loss on the background pixels (default 10; 0 = off)")
+    g.add_argument("--background-ignore-above", type=float, default=None, metavar="M",
+                   help="pseudo-label background pixels more than M metres above the table plane are ignored "
+                        "(default 0.02; 0 = off)")
+    g.add_argument("--ema-teacher", type=float, default=None, metavar="MOMENTUM",
+                   help="pseudo-labels from an EMA copy of the network with this momentum (off by default)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
@@ -63,6 +73,14 @@ def config_from_args(args: argparse.Namespace, **extra):
         kw["pseudo_labels"] = args.pseudo_labels
     if getattr(args, "pl_merge_dist", None) is not None:
         kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
+    if getattr(args, "paper_losses", False):
+        from adapt.mvss.config import PAPER_OVERRIDES
+
+        kw.update(PAPER_OVERRIDES)
+    for flag, key in (("background_intra", "w_intra_background"), ("background_ignore_above", "background_ignore_above_m"),
+                      ("ema_teacher", "ema_teacher")):
+        if getattr(args, flag, None) is not None:
+            kw[key] = getattr(args, flag)
     if getattr(args, "pose_option", None):
         from mvss_geo.command_line import parse_key_values
 

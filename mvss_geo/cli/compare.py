@@ -33,6 +33,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the ground truth (oracle: a diagnostic ceiling, not self-supervised)")
     p.add_argument("--pl-merge-dist", type=float, default=None,
                    help="mean-shift merge distance of the pseudo-labels of every MVSS row (evaluation keeps the checkpoint's)")
+    p.add_argument("--adapt-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="any AdaptConfig option for every MVSS row (JSON values), repeatable, e.g. "
+                        "--adapt-option ema_teacher=0.9 or --adapt-option w_intra_background=5; the paper row keeps "
+                        "the paper's losses")
     p.add_argument("--weights", default=None, help="pretrained checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-weights", default=None, help="supervised checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-steps", type=int, default=0,
@@ -73,6 +77,13 @@ def build_config(args: argparse.Namespace):
         adapt_kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
     if args.max_pairs is not None:
         adapt_kw["max_pairs_per_sequence"] = args.max_pairs
+    if args.adapt_option:
+        from adapt.mvss.config import AdaptConfig
+        from mvss_geo.command_line import parse_key_values
+
+        extra = parse_key_values(args.adapt_option, "--adapt-option")
+        AdaptConfig.from_dict(extra)  # an unknown key is an error here, naming it
+        adapt_kw.update(extra)
     kw["adapt"] = adapt_kw
     return CompareConfig.full(**kw) if args.full else CompareConfig(**kw)
 
