@@ -154,7 +154,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "runs" / "odometry" / "bench.json"))
     p.add_argument("--synth-dir", default=str(ROOT / "runs" / "odometry" / "synth_target"))
     p.add_argument("--quick", action="store_true", help="60 frames per sequence")
+    p.add_argument("--open3d-threads", type=int, default=0,
+                   help="Open3D thread limit of every backend (0: all cores, the backends' default; 1: reproducible)")
     args = p.parse_args(argv)
+    from odometry.base import PoseSource
+
+    PoseSource.open3d_threads = args.open3d_threads
     labels = [b.strip() for b in args.backends.split(",") if b.strip()]
     if "baseline" not in labels:
         labels.insert(0, "baseline")
@@ -164,7 +169,8 @@ def main(argv=None) -> int:
     from mvss_geo.io_utils import atomic_write_json, atomic_write_text
 
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
-               "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "load_avg_start": os.getloadavg()}
+               "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "open3d_threads": args.open3d_threads,
+               "load_avg_start": os.getloadavg()}
     rows = []
     for name in [s.strip() for s in args.sequences.split(",") if s.strip()]:
         seq = load_sequence(name, Path(args.synth_dir), args.quick)

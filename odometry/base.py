@@ -76,7 +76,8 @@ def open3d_threads(n: int) -> Iterator[None]:
     Why a limit at all: Open3D's parallel reductions (the odometry kernels' normal equations) sum in
     a thread-dependent order; the last-bit differences change which pixel the nearest-pixel lookup
     picks, and on hard pairs the same registration then ends millimetres apart from run to run (a
-    tote pair: 4.6 mm). One thread makes every backend return the same trajectory on every run.
+    tote pair: 4.6 mm). One thread makes every backend return the same trajectory on every run, at
+    1/1.5 of the speed on 2 cores.
     """
     o3d = sys.modules.get("open3d")  # only when a backend has imported it: this module stays light
     if n <= 0 or o3d is None:
@@ -106,13 +107,13 @@ class PoseSource(ABC):
     Subclasses implement `estimate` (one relative pose) and `track` (a whole
     sequence). Constructed by name through `odometry.registry.create(name, **options)`.
 
-    `open3d_threads` (class default 1; set it on an instance): Open3D's thread limit while the
-    backend's `estimate` / `track` run (see `open3d_threads`): 1 = deterministic results; 0 = Open3D's
-    default (every core, run-to-run differences of up to millimetres on hard frame pairs).
+    `open3d_threads` (set it on an instance, or on the class for every backend): Open3D's thread limit
+    while the backend's `estimate` / `track` run (see `open3d_threads`). 0 (default) = Open3D's own, every
+    core: 1.5x faster on 2 cores (the real-time default), but runs differ slightly; 1 = bit-reproducible.
     """
 
     name: str = "base"
-    open3d_threads: int = 1
+    open3d_threads: int = 0
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)

@@ -67,17 +67,20 @@ def test_estimate_checked_flags_wrong_pair(kitchen, pair):
 
 def test_backends_are_deterministic_and_restore_open3d_threads(shared_data):
     """Open3D's parallel reductions sum in a thread-dependent order (a tote pair ended 4.6 mm apart from
-    run to run); backends run Open3D single-threaded, so a repeated run is bit-identical, and the
-    process-wide Open3D thread limit is back to what it was afterwards."""
+    run to run); with open3d_threads = 1 a repeated run is bit-identical, and the process-wide Open3D
+    thread limit is back to what it was afterwards."""
     import open3d as o3d
 
     from mvss_geo.datasets import SubsetSequence, open_sequence
 
     seq = SubsetSequence(open_sequence(shared_data / "tote-sample"), range(0, 6))
     before = o3d.utility.get_max_threads()
-    runs = [create("rgbd", downsample=2).track(seq).T_world_cam for _ in range(3)]
+    def run():
+        src = create("rgbd", downsample=2)
+        src.open3d_threads = 1
+        return src.track(seq).T_world_cam
+
+    runs = [run() for _ in range(3)]
     assert all(np.array_equal(runs[0], r) for r in runs[1:])
     assert o3d.utility.get_max_threads() == before
-    src = create("rgbd", downsample=2)
-    src.open3d_threads = 0  # Open3D's own default: allowed, merely not reproducible
-    assert np.all(np.isfinite(src.track(seq).T_world_cam))
+    assert np.all(np.isfinite(create("rgbd", downsample=2).track(seq).T_world_cam))  # default: all cores

@@ -114,6 +114,9 @@ class TrackedPairPoses(PairPoses):
             if "unexpected keyword argument" not in str(e):
                 raise
             raise ConfigError(f"pose options of {name!r}: {e}; accepted: {_accepted_options(name)}") from e
+        # reproducible adaptation for a seed: Open3D single-threaded while this source tracks (odometry.base);
+        # tracking is a small share of an adaptation step
+        self.source.open3d_threads = 1
         self.check = check
         self.max_translation_m = max_translation_m
         self.max_rotation_rad = max_rotation_rad

@@ -25,6 +25,9 @@ def run(args: argparse.Namespace) -> int:
     from mvss_geo.io_utils import atomic_write_json, atomic_write_text
     from odometry.pipeline import compare_backends, format_table, open_range, parse_backend_specs, write_trajectory
 
+    from odometry.cli.run import apply_open3d_threads
+
+    apply_open3d_threads(args)
     specs = parse_backend_specs(args.backends)
     seq = open_range(args.sequence, args.start, args.end, args.stride, args.layout)
     out = Path(args.out)

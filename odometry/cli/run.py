@@ -10,6 +10,16 @@ def add_range_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--end", type=int, default=None, help="stop before this frame")
     p.add_argument("--stride", type=int, default=1, help="take every n-th frame")
     p.add_argument("--layout", default="auto", help="reader layout (auto-detected by default)")
+    p.add_argument("--open3d-threads", type=int, default=0, metavar="N",
+                   help="threads Open3D may use: 0 = all cores (real time; Open3D's parallel sums make runs "
+                        "differ slightly); 1 = bit-reproducible trajectories, ~1.5x slower on 2 cores")
+
+
+def apply_open3d_threads(args: argparse.Namespace) -> None:
+    """Set every backend's Open3D thread limit (odometry.base.PoseSource.open3d_threads) for this process."""
+    from odometry.base import PoseSource
+
+    PoseSource.open3d_threads = int(args.open3d_threads)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from mvss_geo.io_utils import atomic_write_json
     from odometry.pipeline import evaluate_against_gt, open_range, parse_options, report, run_backend, write_trajectory
 
+    apply_open3d_threads(args)
     seq = open_range(args.sequence, args.start, args.end, args.stride, args.layout)
     options = parse_options(args.option)
     traj = run_backend(seq, args.backend, options, progress=not args.no_progress)
