@@ -15,6 +15,20 @@ from odometry.tracking import FrameToFrameSource, projective_fitness
 METHODS = ("Hybrid", "Intensity", "PointToPlane")
 
 
+def _per_level(name: str, value, default: list[int], n_lv: int, finest_only: bool) -> list[int]:
+    """One integer >= 1 per pyramid level (coarsest first) from None (default), a number (every level,
+    or with finest_only the finest level and 1 elsewhere) or a sequence."""
+    if value is None:
+        out = list(default)
+    elif np.isscalar(value):
+        out = [1] * (n_lv - 1) + [int(value)] if finest_only else [int(value)] * n_lv
+    else:
+        out = [int(v) for v in value]
+    if len(out) != n_lv or min(out) < 1:
+        raise ConfigError(f"rgbd: {name} needs one value >= 1 per level ({n_lv}), got {value!r}")
+    return out
+
+
 @register("rgbd")
 class RGBDOdometry(FrameToFrameSource):
     """Dense photometric + geometric odometry with Open3D's tensor kernels.
@@ -89,26 +103,12 @@ class RGBDOdometry(FrameToFrameSource):
         if method == "PointToPlane":
             engine = "open3d"  # its projective point-to-plane residual is continuous: nothing to gain
         n_lv = len(self.criteria_iterations)
-        if target_upsample is None:  # finest level x4, the next x2, coarser as they are
-            ups = ([1] * n_lv + [2, 4])[-n_lv:]
-        elif np.isscalar(target_upsample):
-            ups = [int(target_upsample)] * n_lv
-        else:
-            ups = [int(u) for u in target_upsample]
-        if len(ups) != n_lv or min(ups) < 1:
-            raise ConfigError(f"rgbd: target_upsample needs one factor >= 1 per level ({n_lv}), got {target_upsample!r}")
-        if engine == "open3d" and max(ups) > 1:
-            ups = [1] * n_lv  # Open3D's own loop has no sub-pixel target
-        if source_stride is None:
-            strides = [1] * n_lv
-        elif np.isscalar(source_stride):
-            strides = [1] * (n_lv - 1) + [int(source_stride)]  # one number: the finest level
-        else:
-            strides = [int(x) for x in source_stride]
-        if len(strides) != n_lv or min(strides) < 1:
-            raise ConfigError(f"rgbd: source_stride needs one stride >= 1 per level ({n_lv}), got {source_stride!r}")
-        if engine == "open3d":
-            strides = [1] * n_lv
+        # finest level x4, the next x2, coarser as they are; one number = every level
+        ups = _per_level("target_upsample", target_upsample, ([1] * n_lv + [2, 4])[-n_lv:], n_lv, finest_only=False)
+        # one number = the finest level only
+        strides = _per_level("source_stride", source_stride, [1] * n_lv, n_lv, finest_only=True)
+        if engine == "open3d":  # Open3D's own loop: no sub-pixel target, every source pixel
+            ups = strides = [1] * n_lv
         self.engine = engine
         self.target_upsample = tuple(ups)
         self.source_stride = tuple(strides)

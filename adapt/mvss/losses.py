@@ -74,19 +74,17 @@ def mvss_loss(
     k = len(pairs)
     if k == 0:
         return emb_r.sum() * 0.0 + emb_t.sum() * 0.0
-    if background_pair and cnt_r[0] > 0 and cnt_t[0] > 0:
+    bg_pair = background_pair and cnt_r[0] > 0 and cnt_t[0] > 0
+    if bg_pair:
         pairs = torch.cat([pairs.new_zeros(1), pairs])   # background: pair number 0, an anchor like the objects
-        z = [mean_r[pairs], mean_t[pairs]]
-        n_anchor_pairs = k + 1
-    else:
-        z = [mean_r[pairs], mean_t[pairs]]
+    z = [mean_r[pairs], mean_t[pairs]]
+    if not bg_pair:  # the backgrounds are negatives only
         z += [mean_r[:1]] if cnt_r[0] > 0 else []
         z += [mean_t[:1]] if cnt_t[0] > 0 else []
-        n_anchor_pairs = k
     z = F.normalize(torch.cat(z), dim=1)
     logits = z @ z.t() / tau
     logits = logits.masked_fill(torch.eye(len(z), dtype=torch.bool), float("-inf"))
-    m = n_anchor_pairs
+    m = len(pairs)
     anchors = torch.arange(2 * m)
     positives = torch.cat([torch.arange(m, 2 * m), torch.arange(m)])
     return F.cross_entropy(logits[anchors], positives, reduction="sum") / k

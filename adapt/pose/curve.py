@@ -39,10 +39,6 @@ def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
     gt = sequence.gt_poses
     if gt is None:
         raise ConfigError(f"{sequence.name or sequence.path}: no ground-truth poses to compute ATE against")
-    pos = np.asarray(T_world_cam)[:, :3, 3]
-    if np.allclose(pos, pos[:1], atol=1e-12):  # stationary (identity): the best rigid alignment puts
-        p = np.asarray(gt)[:, :3, 3]            # the one point at the GT centroid (umeyama refuses it)
-        return float(np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1))))
     return float(ate(gt, T_world_cam, align="se3").stats.rmse)
 
 
