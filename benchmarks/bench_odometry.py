@@ -48,6 +48,8 @@ BACKENDS = {
     "kiss": ("kiss", {}),
     "model": ("model", {}),
     "model-320": ("model", {"downsample": 2}),
+    # Open3D's raycast as is (no half-voxel compensation): the earlier `model`
+    "model-o3d": ("model", {"raycast_offset_voxels": 0.0}),
     "posegraph": ("posegraph", {}),
     "posegraph-kiss": ("posegraph", {"anchor": "kiss", "anchor_options": {"pixel_stride": 2}}),
     "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),

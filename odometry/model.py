@@ -30,13 +30,19 @@ class ModelTracking(PoseSource):
         downsample: run at 1/downsample resolution (K scaled).
         depth_max, depth_diff: depth clipping and correspondence distance (m).
         criteria: LossCriteria for tracking loss.
+        raycast_offset_voxels: the raycast is rendered from the camera moved by this many voxels
+            along each world axis. Open3D 0.20 raycasts the fused surface half a voxel (-0.5 per
+            axis) away from where it integrated it (measured on a 7-Scenes frame fused alone:
+            signed raycast-minus-input depth median +6.1 mm at 1 cm voxels, +12.3 mm at 2 cm; with
+            the 0.5 shift +0.0 / +0.1 mm); 0 = Open3D as is.
 
     `estimate` on a pair fuses frame b alone and tracks frame a against it.
     """
 
     def __init__(self, voxel_size: float = 0.01, trunc_multiplier: float = 8.0, block_count: int = 40000,
                  method: str = "PointToPlane", criteria_iterations: Sequence[int] = (10, 6, 3), downsample: int = 1,
-                 depth_max: float = 3.0, depth_diff: float = 0.07, criteria: Optional[LossCriteria | dict] = None):
+                 depth_max: float = 3.0, depth_diff: float = 0.07, criteria: Optional[LossCriteria | dict] = None,
+                 raycast_offset_voxels: float = 0.5):
         import open3d as o3d
 
         if method not in ("PointToPlane", "Hybrid", "Intensity"):
@@ -51,6 +57,7 @@ class ModelTracking(PoseSource):
         self.depth_max = float(depth_max)
         self.depth_diff = float(depth_diff)
         self.criteria = LossCriteria(**criteria) if isinstance(criteria, dict) else (criteria or LossCriteria())
+        self.raycast_offset_voxels = float(raycast_offset_voxels)
         self._o3d = o3d
 
     # ------------------------------------------------------------ helpers
@@ -71,9 +78,17 @@ class ModelTracking(PoseSource):
         return o3d.t.pipelines.slam.Model(self.voxel_size, 16, self.block_count, o3d.core.Tensor(T_world_cam),
                                           o3d.core.Device("CPU:0"))
 
-    def _fuse_and_raycast(self, model, inp, ray) -> None:
-        model.integrate(inp, 1.0, self.depth_max, self.trunc)
+    def _raycast(self, model, ray, index: int, T_world_cam: np.ndarray) -> None:
+        """Render the model as seen from T_world_cam, compensating the raycast's voxel offset."""
+        T = np.array(T_world_cam, dtype=np.float64)
+        T[:3, 3] += self.raycast_offset_voxels * self.voxel_size
+        model.update_frame_pose(index, self._o3d.core.Tensor(T))
         model.synthesize_model_frame(ray, 1.0, 0.1, self.depth_max, self.trunc, self.method != "PointToPlane")
+
+    def _fuse_and_raycast(self, model, inp, ray, index: int, T_world_cam: np.ndarray) -> None:
+        model.update_frame_pose(index, self._o3d.core.Tensor(np.asarray(T_world_cam, dtype=np.float64)))
+        model.integrate(inp, 1.0, self.depth_max, self.trunc)
+        self._raycast(model, ray, index, T_world_cam)
 
     def _track_one(self, model, inp, ray, gap: int, valid_fraction: float = 1.0) -> RelativePose:
         """Track `inp` against the raycast `ray` (rendered at the model's current pose): T_ray_inp."""
@@ -110,12 +125,10 @@ class ModelTracking(PoseSource):
         model = self._model(np.eye(4))
         inp, ray = self._frames(pb.depth_m.shape[0], pb.depth_m.shape[1], pb.K)
         self._set(inp, pb)
-        model.update_frame_pose(0, self._o3d.core.Tensor(np.eye(4)))
-        self._fuse_and_raycast(model, inp, ray)
+        self._fuse_and_raycast(model, inp, ray, 0, np.eye(4))
         if init_T_b_a is not None:
             # render the model where frame a is expected, track, and compose
-            model.update_frame_pose(1, self._o3d.core.Tensor(np.asarray(init_T_b_a, dtype=np.float64)))
-            model.synthesize_model_frame(ray, 1.0, 0.1, self.depth_max, self.trunc, self.method != "PointToPlane")
+            self._raycast(model, ray, 1, init_T_b_a)
         self._set(inp, pa)
         rel = self._track_one(model, inp, ray, 1, pa.valid_fraction)
         if rel.valid and init_T_b_a is not None:
@@ -147,8 +160,7 @@ class ModelTracking(PoseSource):
                 model = self._model(T0)
                 inp, ray = self._frames(cur.depth_m.shape[0], cur.depth_m.shape[1], cur.K)
                 self._set(inp, cur)
-                model.update_frame_pose(0, o3c.Tensor(T0))
-                self._fuse_and_raycast(model, inp, ray)
+                self._fuse_and_raycast(model, inp, ray, 0, T0)
                 out.add(T0, not warn, warn, (time.perf_counter() - t0) * 1000)
                 continue
             pred = T_prev @ velocity
@@ -164,8 +176,7 @@ class ModelTracking(PoseSource):
                 T_cur = orthonormalize(T_last_good @ rel.T_b_a)
                 if i - last_good == 1:
                     velocity = se3_inv(T_prev) @ T_cur
-                model.update_frame_pose(i, o3c.Tensor(T_cur))
-                self._fuse_and_raycast(model, inp, ray)
+                self._fuse_and_raycast(model, inp, ray, i, T_cur)
                 T_last_good, last_good = T_cur, i
                 out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)
             else:

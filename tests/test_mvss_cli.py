@@ -143,3 +143,17 @@ def test_background_term_flags_map_to_the_adapt_config():
     assert build_config(c.parse_args(["--out", "x", "--adapt-option", "ema_teacher=0.9"])).adapt["ema_teacher"] == 0.9
     with pytest.raises(ConfigError, match="no_such_option"):
         build_config(c.parse_args(["--out", "x", "--adapt-option", "no_such_option=1"]))
+
+
+def test_compare_row_switches():
+    import argparse
+
+    from adapt.mvss.compare import row_plan
+    from mvss_geo.cli.compare import add_arguments, build_config
+
+    c = argparse.ArgumentParser()
+    add_arguments(c)
+    names = [n for n, _ in row_plan(build_config(c.parse_args(["--out", "x"])))]
+    assert "mvss-posegraph-paper" in names and "mvss-posegraph-nodense" in names
+    names = [n for n, _ in row_plan(build_config(c.parse_args(["--out", "x", "--no-paper-row", "--no-ablation"])))]
+    assert not any(n.endswith(("-paper", "-nodense")) for n in names)

@@ -22,6 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="comma-separated pose sources tracked on the adapt scenes for the ATE table only "
                         "(reduced: rgbd,icp,kiss,model)")
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
+    p.add_argument("--no-paper-row", action="store_true",
+                   help="skip the row of MVSS as published (AdaptConfig.paper(), default pose source)")
     p.add_argument("--eval-every", type=int, default=None, help="evaluate every N-th frame (reduced: 4)")
     p.add_argument("--eval-max-frames", type=int, default=None, help="at most this many evaluated frames per scene")
     p.add_argument("--gap", type=int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
@@ -51,6 +53,7 @@ def build_config(args: argparse.Namespace):
     from adapt.mvss.compare import CompareConfig
 
     kw: dict = {"seed": args.seed, "default_pose": args.default_pose, "no_dense": not args.no_ablation,
+                "paper_row": not args.no_paper_row,
                 "weights": args.weights, "supervised_weights": args.supervised_weights,
                 "supervised_steps": args.supervised_steps}
     for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames"):

@@ -1,0 +1,47 @@
+"""The `model` backend's raycast shows the fused surface where the input depth put it.
+
+Open3D 0.20 raycasts a TSDF half a voxel away (per world axis) from where it integrated it;
+ModelTracking renders from a camera moved by `raycast_offset_voxels` to compensate.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from odometry.model import ModelTracking
+from odometry.prep import prepare
+from odometry_helpers import small_frame
+
+
+@pytest.fixture(scope="module")
+def frame(shared_data):
+    from mvss_geo.datasets import open_sequence
+
+    return small_frame(open_sequence(shared_data / "7scenes-redkitchen"), 0, 2)
+
+
+def raycast_minus_input_median(frame, offset: float, voxel: float) -> float:
+    src = ModelTracking(voxel_size=voxel, raycast_offset_voxels=offset)
+    src.open3d_threads = 1
+    prep = prepare(frame, 1, src.depth_max)
+    T = np.asarray(frame.T_world_cam, dtype=np.float64)
+    with src._quiet():
+        model = src._model(T)
+        inp, ray = src._frames(*prep.depth_m.shape, prep.K)
+        src._set(inp, prep)
+        src._fuse_and_raycast(model, inp, ray, 0, T)
+    rendered = ray.get_data_as_image("depth").as_tensor().numpy()[..., 0]
+    ok = (prep.depth_m > 0) & (rendered > 0)
+    assert ok.mean() > 0.5
+    return float(np.median((rendered - prep.depth_m)[ok]))
+
+
+@pytest.mark.parametrize("voxel", [0.01, 0.02])
+def test_raycast_is_unbiased_with_the_half_voxel_compensation(frame, voxel):
+    assert abs(raycast_minus_input_median(frame, 0.5, voxel)) < 0.15 * voxel
+
+
+def test_open3d_raycast_alone_is_biased_by_about_half_a_voxel(frame):
+    # documents why the compensation exists; if Open3D fixes it this fails and the default must go to 0
+    bias = raycast_minus_input_median(frame, 0.0, 0.02)
+    assert 0.2 * 0.02 < bias < 0.9 * 0.02
