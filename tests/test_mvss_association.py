@@ -164,3 +164,10 @@ def test_table_prior_moves_segments_on_the_plane_to_background():
     depth[35:45, 5:15] = Z - 0.05
     out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02)
     assert (out[35:45, 5:15] == -1).all() and (out[30:45, 35:60] == 2).all() and (out[0:5] == 0).all()
+    # background behind the plane (a hole in the table showing the floor) stays background unless both sides
+    depth[2:6, 50:60] = Z + 0.2
+    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02)
+    assert (out[2:6, 50:60] == 0).all()
+    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02,
+                      ignore_both_sides=True)
+    assert (out[2:6, 50:60] == -1).all() and (out[35:45, 5:15] == -1).all() and (out[0:2] == 0).all()

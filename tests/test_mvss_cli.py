@@ -138,6 +138,11 @@ def test_background_term_flags_map_to_the_adapt_config():
     cfg = config_from_args(p.parse_args(["--background-intra", "5", "--background-ignore-above", "0",
                                          "--ema-teacher", "0.9"]))
     assert (cfg.w_intra_background, cfg.background_ignore_above_m, cfg.ema_teacher) == (5.0, 0.0, 0.9)
+    cfg = config_from_args(p.parse_args(["--adapt-option", "background_ignore_both_sides=true",
+                                         "--adapt-option", "w_inter=2"]))
+    assert cfg.background_ignore_both_sides is True and cfg.w_inter == 2
+    with pytest.raises(ConfigError, match="no_such_option"):
+        config_from_args(p.parse_args(["--adapt-option", "no_such_option=1"]))
     c = argparse.ArgumentParser()
     add_arguments(c)
     assert build_config(c.parse_args(["--out", "x", "--adapt-option", "ema_teacher=0.9"])).adapt["ema_teacher"] == 0.9

@@ -41,6 +41,7 @@ class AdaptConfig:
     background_ignore_above_m: float = 0.02  # > 0: pseudo-label background pixels this high above the table plane
                                        # become ignore (objects the clustering missed); not in the paper (paper: 0).
                                        # Default measured, docs/adaptation.md "Why self-training degraded the network"
+    background_ignore_both_sides: bool = False  # the same below the plane too: the background is the plane alone
     ema_teacher: float = 0.0           # > 0: pseudo-labels from an EMA ("mean teacher") copy of the network with this
                                        # momentum (not in the paper; 0 = the trained network itself, as the paper)
     # --- association

@@ -72,13 +72,16 @@ def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, 
 
 def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
                 max_share: float = 0.5, seed: int = 0, objects_to_background: bool = True,
-                ignore_background_above_m: float = 0.0) -> np.ndarray:
+                ignore_background_above_m: float = 0.0, ignore_both_sides: bool = False) -> np.ndarray:
     """H x W labels cleaned with the dominant (table) plane of the view's depth.
 
     objects_to_background: every segment lying mostly on/below the plane is set to 0.
     ignore_background_above_m: > 0: background pixels higher than this above the plane (objects the
         clustering missed, merged into the table) become -1 (ignored), so that the background the
         losses see is the table itself.
+    ignore_both_sides: also ignore the background that far *below* the plane (behind it, seen from the
+        camera: the floor under a table, a room behind a counter), so the background the losses see is
+        the plane alone.
     """
     xyz = backproject(depth_m, K)
     valid = depth_m > 0
@@ -95,5 +98,6 @@ def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_di
         share = np.where(total > 0, flat / np.maximum(total, 1), 0.0)
         out[(labels > 0) & (share[np.maximum(labels, 0)] > max_share)] = 0
     if ignore_background_above_m > 0:
-        out[(out == 0) & valid & (height > ignore_background_above_m)] = -1
+        far = np.abs(height) if ignore_both_sides else height
+        out[(out == 0) & valid & (far > ignore_background_above_m)] = -1
     return out

@@ -196,7 +196,8 @@ class MVSSTrainer:
 
                     lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31,
                                        objects_to_background=cfg.table_prior,
-                                       ignore_background_above_m=cfg.background_ignore_above_m)
+                                       ignore_background_above_m=cfg.background_ignore_above_m,
+                                       ignore_both_sides=cfg.background_ignore_both_sides)
                            for i, (lb, x) in enumerate(zip(lab, (x_r, x_t)))]
             with timer("association"):
                 depth_r, depth_t = x_r["xyz"][2].numpy(), x_t["xyz"][2].numpy()

@@ -48,6 +48,9 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                         "(default 0.02; 0 = off)")
     g.add_argument("--ema-teacher", type=float, default=None, metavar="MOMENTUM",
                    help="pseudo-labels from an EMA copy of the network with this momentum (off by default)")
+    g.add_argument("--adapt-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other AdaptConfig option (JSON values), repeatable, applied last, e.g. "
+                        "--adapt-option background_ignore_both_sides=true; an unknown key is an error")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
@@ -85,8 +88,12 @@ def config_from_args(args: argparse.Namespace, **extra):
         from mvss_geo.command_line import parse_key_values
 
         kw["pose_options"] = parse_key_values(args.pose_option, "--pose-option")
+    if getattr(args, "adapt_option", None):
+        from mvss_geo.command_line import parse_key_values
+
+        kw.update(parse_key_values(args.adapt_option, "--adapt-option"))
     kw.update(extra)
-    return AdaptConfig(**kw)
+    return AdaptConfig.from_dict(kw)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

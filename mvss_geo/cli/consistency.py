@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from mvss_geo.cli.adapt import add_adapt_options, config_from_args, open_sequences
 
@@ -52,7 +53,9 @@ def run(args: argparse.Namespace) -> int:
         for s, T in zip(seqs, poses):
             r = sequence_consistency(s, seg.segment, T, gap=args.gap, stride=args.score_stride)
             results.append({"weights": name, "sequence": str(s.path), **r.as_dict()})
-            print(f"{name}: {s.path}: consistency {100 * r.score:.1f} % over {len(r.pairs)} pairs "
+            score = (f"{100 * r.score:.1f} %" if math.isfinite(r.score)
+                     else "undefined (no predicted object on any co-visible pixel)")
+            print(f"{name}: {s.path}: consistency {score} over {len(r.pairs)} pairs "
                   f"(mean matched objects {r.mean_matched:.1f})", flush=True)
     if args.out:
         atomic_write_json(args.out, {"results": results})
