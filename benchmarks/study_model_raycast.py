@@ -22,22 +22,12 @@ import bench_odometry as bench  # noqa: E402
 
 
 def single_frame_bias(seq, index: int, voxel: float, shift: float) -> tuple[float, float]:
-    import open3d as o3d
-
     from odometry.model import ModelTracking
-    from odometry.prep import prepare
 
-    src = ModelTracking(voxel_size=voxel, raycast_offset_voxels=shift)
-    f = prepare(seq[index], 1, src.depth_max)
-    T = np.asarray(seq.gt_poses[index], dtype=np.float64)
-    with src._quiet(), o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        model = src._model(T)
-        inp, ray = src._frames(*f.depth_m.shape, f.K)
-        src._set(inp, f)
-        src._fuse_and_raycast(model, inp, ray, 0, T)
-    r = ray.get_data_as_image("depth").as_tensor().numpy()[..., 0]
-    ok = (f.depth_m > 0) & (r > 0)
-    e = (r - f.depth_m)[ok]
+    depth, r = ModelTracking(voxel_size=voxel, raycast_offset_voxels=shift).fused_raycast_depth(
+        seq[index], seq.gt_poses[index])
+    ok = (depth > 0) & (r > 0)
+    e = (r - depth)[ok]
     return float(np.median(e)), float(np.abs(e[np.abs(e) < 0.03]).mean())
 
 

@@ -103,6 +103,20 @@ class ModelTracking(PoseSource):
         return self.criteria.check(rel, gap)
 
     # ------------------------------------------------------------ API
+    def fused_raycast_depth(self, frame: RGBDFrame, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(input depth, raycast depth) at the working resolution: `frame` fused alone at T_world_cam
+        and rendered back from the same pose (0 where the raycast sees nothing). A diagnostic of the
+        fusion/raycast round trip (benchmarks/study_model_raycast.py)."""
+        prep = prepare(frame, self.downsample, self.depth_max)
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        with self._quiet():
+            model = self._model(T)
+            inp, ray = self._frames(*prep.depth_m.shape, prep.K)
+            self._set(inp, prep)
+            self._fuse_and_raycast(model, inp, ray, 0, T)
+            rendered = ray.get_data_as_image("depth").as_tensor().numpy()[..., 0]
+        return prep.depth_m, np.nan_to_num(rendered, nan=0.0)
+
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
         with self._quiet():
             return self._estimate(frame_a, frame_b, init_T_b_a)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from odometry.model import ModelTracking
-from odometry.prep import prepare
 from odometry_helpers import small_frame
 
 
@@ -23,17 +22,10 @@ def frame(shared_data):
 def raycast_minus_input_median(frame, offset: float, voxel: float) -> float:
     src = ModelTracking(voxel_size=voxel, raycast_offset_voxels=offset)
     src.open3d_threads = 1
-    prep = prepare(frame, 1, src.depth_max)
-    T = np.asarray(frame.T_world_cam, dtype=np.float64)
-    with src._quiet():
-        model = src._model(T)
-        inp, ray = src._frames(*prep.depth_m.shape, prep.K)
-        src._set(inp, prep)
-        src._fuse_and_raycast(model, inp, ray, 0, T)
-    rendered = ray.get_data_as_image("depth").as_tensor().numpy()[..., 0]
-    ok = (prep.depth_m > 0) & (rendered > 0)
+    depth, rendered = src.fused_raycast_depth(frame, frame.T_world_cam)
+    ok = (depth > 0) & (rendered > 0)
     assert ok.mean() > 0.5
-    return float(np.median((rendered - prep.depth_m)[ok]))
+    return float(np.median((rendered - depth)[ok]))
 
 
 @pytest.mark.parametrize("voxel", [0.01, 0.02])
