@@ -171,3 +171,13 @@ def test_table_prior_moves_segments_on_the_plane_to_background():
     out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02,
                       ignore_both_sides=True)
     assert (out[2:6, 50:60] == -1).all() and (out[35:45, 5:15] == -1).all() and (out[0:2] == 0).all()
+
+
+def test_plane_share_is_the_table_part_of_the_view():
+    from adapt.mvss.pseudo import plane_share
+
+    depth = np.full((H, W), Z, np.float32)
+    assert plane_share(depth, K) > 0.99
+    depth[:, : W // 2] = Z - 0.3          # half the view is something 30 cm in front of the plane
+    assert abs(plane_share(depth, K) - 0.5) < 0.05
+    assert plane_share(np.zeros((H, W), np.float32), K) == 0.0

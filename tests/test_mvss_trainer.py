@@ -247,3 +247,17 @@ def test_ema_teacher_follows_the_network_and_resumes_exactly(scene, pretrained, 
         assert torch.equal(a, b)
     with pytest.raises(ConfigError, match="ema_teacher"):
         AdaptConfig(ema_teacher=1.0)
+
+
+def test_background_weight_follows_the_table_share(scene, pretrained, tmp_path):
+    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=2, dense_anchors=16, dense_negatives=16,
+                      background_intra_full_share=2.0)  # unreachable: the weight is scaled by share / 2
+    adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
+    trained = [r for r in read_log(tmp_path / "log.jsonl") if r["losses"]]
+    assert trained
+    for r in trained:
+        assert 0 < r["plane_share"] <= 1
+        l = r["losses"]
+        expected = (cfg.w_intra * l["intra"] + cfg.w_intra_background * r["plane_share"] / 2.0 * l["intra_bg"]
+                    + cfg.w_mvss * l["mvss"] + cfg.w_dense * l["dense"])
+        assert abs(r["total"] - expected) < 1e-3 * max(1.0, abs(expected))

@@ -10,7 +10,8 @@ from mvss_geo.errors import ConfigError
 
 
 #: the options whose defaults differ from the paper, at the paper's values (AdaptConfig.paper())
-PAPER_OVERRIDES = {"dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0}
+PAPER_OVERRIDES = {"dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
+                   "background_intra_full_share": 0.0}
 
 #: where the pseudo-labels of each view come from (see AdaptConfig.pseudo_labels)
 PSEUDO_LABEL_SOURCES = ("network", "geometric", "oracle")
@@ -53,6 +54,10 @@ class AdaptConfig:
     w_intra: float = 10.0
     w_intra_background: float = 10.0   # extra L_intra on the background pixels alone: keeps the table one compact
                                        # cluster (not in the paper: 0; measured default, docs/adaptation.md)
+    background_intra_full_share: float = 0.8  # > 0: w_intra_background is scaled by min(1, s / this), s = the
+                                       # pair's mean share of pixels on the dominant plane (table-top views keep the
+                                       # full weight, views that are mostly not table get less); 0 = constant weight.
+                                       # Not in the paper; measured default (docs/adaptation.md, fourth session)
     w_inter: float = 0.0               # UCN inter-cluster loss on the associated pseudo-labels (the paper: off)
     inter_delta: float = 0.5
     w_pose: float = 10.0               # sfm only

@@ -101,3 +101,13 @@ def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_di
         far = np.abs(height) if ignore_both_sides else height
         out[(out == 0) & valid & (far > ignore_background_above_m)] = -1
     return out
+
+
+def plane_share(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012, seed: int = 0) -> float:
+    """Share of the valid pixels within plane_dist_m of the view's dominant (RANSAC) plane: how much of
+    the view is table. 0 without enough valid depth."""
+    xyz = backproject(depth_m, K)[depth_m > 0]
+    plane = fit_plane(xyz, plane_dist_m, seed=seed)
+    if plane is None:
+        return 0.0
+    return float((np.abs(xyz @ plane[:3] + plane[3]) <= plane_dist_m).mean())

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
+import numpy as np
 import torch
 
 from adapt.checkpoint import read_checkpoint, save_checkpoint
@@ -212,7 +213,15 @@ class MVSSTrainer:
                     losses["pose"] = float(pose_l.detach())
             else:
                 with timer("losses"):
-                    total, losses = self._losses(emb, assoc, pose_l)
+                    bg_scale = 1.0
+                    if cfg.w_intra_background > 0 and cfg.background_intra_full_share > 0:
+                        from adapt.mvss.pseudo import plane_share
+
+                        share = np.mean([plane_share(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
+                                         for i, x in enumerate((x_r, x_t))])
+                        bg_scale = min(1.0, float(share) / cfg.background_intra_full_share)
+                        rec["plane_share"] = round(float(share), 4)
+                    total, losses = self._losses(emb, assoc, pose_l, bg_scale)
                 self.result.trained += 1
                 self.result.matched_total += assoc.n_matched
         if total is not None and total.requires_grad:
@@ -240,7 +249,7 @@ class MVSSTrainer:
             else:
                 t.copy_(s)
 
-    def _losses(self, emb: torch.Tensor, assoc, pose_l) -> tuple[torch.Tensor, dict]:
+    def _losses(self, emb: torch.Tensor, assoc, pose_l, bg_scale: float = 1.0) -> tuple[torch.Tensor, dict]:
         cfg = self.config
         lab_r = torch.from_numpy(assoc.labels_r).long()
         lab_t = torch.from_numpy(assoc.labels_t).long()
@@ -251,7 +260,7 @@ class MVSSTrainer:
                                                               cfg.intra_pixels, generator=gen))
         if cfg.w_intra_background > 0:
             bg_only = torch.stack([torch.where(lab_r > 0, -1, lab_r), torch.where(lab_t > 0, -1, lab_t)])
-            terms["intra_bg"] = (cfg.w_intra_background, intra_cluster_loss(emb, bg_only, cfg.intra_alpha,
+            terms["intra_bg"] = (cfg.w_intra_background * bg_scale, intra_cluster_loss(emb, bg_only, cfg.intra_alpha,
                                                                              cfg.intra_pixels, generator=gen))
         if cfg.w_inter > 0:
             terms["inter"] = (cfg.w_inter, inter_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.inter_delta,
