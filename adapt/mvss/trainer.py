@@ -8,7 +8,8 @@ One step, for the pair (r, t = r + gap) of a sequence:
                  table plane (`table_prior`, `background_ignore_above_m`);
   4. association reprojection + IoU + Hungarian (mvss_geo.association): pairs, ignore masks;
   5. losses      10 L_intra + 0.3 L_mvss + 0.3 L_dense (+ 10 L_pose for sfm), each switchable off,
-                 (+ w_intra_background * L_intra on the background alone; not in the paper);
+                 (+ w_intra_background * L_intra on the background alone, scaled down for views that
+                 are mostly not table, `background_intra_full_share`; not in the paper);
   6. step        Adam (then the teacher update, if any).
 
 The pseudo-labels come from the same forward pass as the trained embeddings:

@@ -42,7 +42,9 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="the paper's losses exactly: no background intra term, no background anchors in L_dense, "
                         "no ignoring of raised background (this repository's defaults add them: docs/adaptation.md)")
     g.add_argument("--background-intra", type=float, default=None, metavar="W",
-                   help="weight of the extra intra-cluster loss on the background pixels (default 10; 0 = off)")
+                   help="weight of the extra intra-cluster loss on the background pixels (default 10, scaled by "
+                        "min(1, table share / 0.8) per pair: --adapt-option background_intra_full_share=0 keeps it "
+                        "constant; 0 = off)")
     g.add_argument("--background-ignore-above", type=float, default=None, metavar="M",
                    help="pseudo-label background pixels more than M metres above the table plane are ignored "
                         "(default 0.02; 0 = off)")
