@@ -15,17 +15,15 @@ import numpy as np
 
 
 def shares(frame) -> tuple[float, float, float]:
-    from adapt.mvss.pseudo import fit_plane
-    from mvss_geo.geometry import backproject
+    from adapt.mvss.pseudo import plane_height, plane_share
     from odometry.prep import downsample_frame
 
     _, depth, K = downsample_frame(frame.rgb, frame.depth_m, frame.K, max(1, frame.width // 160))
-    xyz = backproject(depth, K)[depth > 0]
-    plane = fit_plane(xyz, 0.012)
-    if plane is None:
+    height = plane_height(depth, K)
+    if height is None:
         return 0.0, 0.0, 0.0
-    h = xyz @ plane[:3] + plane[3]
-    return float((np.abs(h) <= 0.012).mean()), float((h > 0.02).mean()), float((h < -0.02).mean())
+    h = height[np.isfinite(height)]
+    return plane_share(height), float((h > 0.02).mean()), float((h < -0.02).mean())
 
 
 def main() -> int:

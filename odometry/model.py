@@ -32,9 +32,9 @@ class ModelTracking(PoseSource):
         criteria: LossCriteria for tracking loss.
         raycast_offset_voxels: the raycast is rendered from the camera moved by this many voxels
             along each world axis. Open3D 0.20 raycasts the fused surface half a voxel (-0.5 per
-            axis) away from where it integrated it (measured on a 7-Scenes frame fused alone:
-            signed raycast-minus-input depth median +6.1 mm at 1 cm voxels, +12.3 mm at 2 cm; with
-            the 0.5 shift +0.0 / +0.1 mm); 0 = Open3D as is.
+            axis) away from where it integrated it (7-Scenes frame 0 fused alone at its pose: signed
+            raycast-minus-input depth median +5.4 mm at 1 cm voxels, +9.3 mm at 2 cm; with the 0.5
+            shift +0.3 / -0.6 mm; benchmarks/study_model_raycast.py); 0 = Open3D as is.
 
     `estimate` on a pair fuses frame b alone and tracks frame a against it.
     """

@@ -174,10 +174,10 @@ def test_table_prior_moves_segments_on_the_plane_to_background():
 
 
 def test_plane_share_is_the_table_part_of_the_view():
-    from adapt.mvss.pseudo import plane_share
+    from adapt.mvss.pseudo import plane_height, plane_share
 
     depth = np.full((H, W), Z, np.float32)
-    assert plane_share(depth, K) > 0.99
+    assert plane_share(plane_height(depth, K)) > 0.99
     depth[:, : W // 2] = Z - 0.3          # half the view is something 30 cm in front of the plane
-    assert abs(plane_share(depth, K) - 0.5) < 0.05
-    assert plane_share(np.zeros((H, W), np.float32), K) == 0.0
+    assert abs(plane_share(plane_height(depth, K)) - 0.5) < 0.05
+    assert plane_share(plane_height(np.zeros((H, W), np.float32), K)) == 0.0

@@ -70,9 +70,23 @@ def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, 
     return plane
 
 
+def plane_height(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
+                 seed: int = 0) -> Optional[np.ndarray]:
+    """H x W signed distance of every pixel's point to the view's dominant (RANSAC) plane, camera side
+    positive, NaN without depth; None when no plane can be fitted. Fit once per view and hand it to
+    `table_prior` and `plane_share`."""
+    xyz = backproject(depth_m, K)
+    valid = depth_m > 0
+    plane = fit_plane(xyz[valid], plane_dist_m, seed=seed)
+    if plane is None:
+        return None
+    return np.where(valid, xyz @ plane[:3] + plane[3], np.nan)
+
+
 def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
                 max_share: float = 0.5, seed: int = 0, objects_to_background: bool = True,
-                ignore_background_above_m: float = 0.0, ignore_both_sides: bool = False) -> np.ndarray:
+                ignore_background_above_m: float = 0.0, ignore_both_sides: bool = False,
+                height: Optional[np.ndarray] = None) -> np.ndarray:
     """H x W labels cleaned with the dominant (table) plane of the view's depth.
 
     objects_to_background: every segment lying mostly on/below the plane is set to 0.
@@ -82,14 +96,17 @@ def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_di
     ignore_both_sides: also ignore the background that far *below* the plane (behind it, seen from the
         camera: the floor under a table, a room behind a counter), so the background the losses see is
         the plane alone.
+    height: `plane_height(depth_m, K, plane_dist_m, seed)` if already computed.
     """
-    xyz = backproject(depth_m, K)
-    valid = depth_m > 0
-    plane = fit_plane(xyz[valid], plane_dist_m, seed=seed)
-    if plane is None:
+    if height is None:
+        height = plane_height(depth_m, K, plane_dist_m, seed)
+    if height is None:
         return labels
-    height = xyz @ plane[:3] + plane[3]
-    on_plane = valid & (height <= plane_dist_m)
+    valid = np.isfinite(height)
+    with np.errstate(invalid="ignore"):
+        on_plane = valid & (height <= plane_dist_m)
+        far = np.abs(height) if ignore_both_sides else height
+        raised = valid & (far > ignore_background_above_m)
     out = labels.copy()
     if objects_to_background and (labels > 0).any():
         n = int(labels.max()) + 1
@@ -98,16 +115,14 @@ def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_di
         share = np.where(total > 0, flat / np.maximum(total, 1), 0.0)
         out[(labels > 0) & (share[np.maximum(labels, 0)] > max_share)] = 0
     if ignore_background_above_m > 0:
-        far = np.abs(height) if ignore_both_sides else height
-        out[(out == 0) & valid & (far > ignore_background_above_m)] = -1
+        out[(out == 0) & raised] = -1
     return out
 
 
-def plane_share(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012, seed: int = 0) -> float:
-    """Share of the valid pixels within plane_dist_m of the view's dominant (RANSAC) plane: how much of
-    the view is table. 0 without enough valid depth."""
-    xyz = backproject(depth_m, K)[depth_m > 0]
-    plane = fit_plane(xyz, plane_dist_m, seed=seed)
-    if plane is None:
+def plane_share(height: Optional[np.ndarray], plane_dist_m: float = 0.012) -> float:
+    """Share of the valid pixels within plane_dist_m of the view's dominant plane, from
+    `plane_height(...)`: how much of the view is table. 0 without a plane or without depth."""
+    if height is None:
         return 0.0
-    return float((np.abs(xyz @ plane[:3] + plane[3]) <= plane_dist_m).mean())
+    h = height[np.isfinite(height)]
+    return float((np.abs(h) <= plane_dist_m).mean()) if len(h) else 0.0

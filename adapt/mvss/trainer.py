@@ -193,14 +193,22 @@ class MVSSTrainer:
                     opts.pop("seed", None)
                     lab = [mean_shift_cluster(emb_pl[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
                            for i, x in enumerate((x_r, x_t))]
+                # the dominant plane of each view, fitted once for the table prior and the background weight
+                heights = None
+                if cfg.table_prior or cfg.background_ignore_above_m > 0 or (
+                        cfg.w_intra_background > 0 and cfg.background_intra_full_share > 0):
+                    from adapt.mvss.pseudo import plane_height
+
+                    heights = [plane_height(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
+                               for i, x in enumerate((x_r, x_t))]
                 if cfg.table_prior or cfg.background_ignore_above_m > 0:
                     from adapt.mvss.pseudo import table_prior
 
-                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31,
-                                       objects_to_background=cfg.table_prior,
+                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], objects_to_background=cfg.table_prior,
                                        ignore_background_above_m=cfg.background_ignore_above_m,
-                                       ignore_both_sides=cfg.background_ignore_both_sides)
-                           for i, (lb, x) in enumerate(zip(lab, (x_r, x_t)))]
+                                       ignore_both_sides=cfg.background_ignore_both_sides, height=h)
+                           if h is not None else lb
+                           for lb, x, h in zip(lab, (x_r, x_t), heights)]
             with timer("association"):
                 depth_r, depth_t = x_r["xyz"][2].numpy(), x_t["xyz"][2].numpy()
                 assoc = associate(lab[0], lab[1], depth_r, depth_t, x_r["K"], pp.T_t_r,
@@ -218,8 +226,7 @@ class MVSSTrainer:
                     if cfg.w_intra_background > 0 and cfg.background_intra_full_share > 0:
                         from adapt.mvss.pseudo import plane_share
 
-                        share = np.mean([plane_share(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
-                                         for i, x in enumerate((x_r, x_t))])
+                        share = np.mean([plane_share(h) for h in heights])
                         bg_scale = min(1.0, float(share) / cfg.background_intra_full_share)
                         rec["plane_share"] = round(float(share), 4)
                     total, losses = self._losses(emb, assoc, pose_l, bg_scale)
