@@ -162,3 +162,22 @@ def test_compare_row_switches():
     assert "mvss-posegraph-paper" in names and "mvss-posegraph-nodense" in names
     names = [n for n, _ in row_plan(build_config(c.parse_args(["--out", "x", "--no-paper-row", "--no-ablation"])))]
     assert not any(n.endswith(("-paper", "-nodense")) for n in names)
+
+
+def test_compare_learning_curve_matches_the_uninterrupted_pass(tmp_path, tiny_ckpt):
+    base = ["compare", "--adapt-scenes", "2", "--heldout-scenes", "1", "--frames", "8", "--render-size", "64", "48",
+            "--poses", "gt", "--default-pose", "gt", "--gap", "3", "--gaps", "3", "--no-ablation", "--no-paper-row",
+            "--ate-poses", "", "--eval-every", "4", "--max-pairs", "2", "--weights", tiny_ckpt,
+            "--supervised-weights", tiny_ckpt, "--no-progress"]
+    assert main(base + ["--out", str(tmp_path / "curve"), "--curve", "1,5"]) == 0  # 5 > scenes: ignored
+    assert main(base + ["--out", str(tmp_path / "plain")]) == 0
+    rows = {d: {r["name"]: r for r in json.loads((tmp_path / d / "report.json").read_text())["rows"]}
+            for d in ("curve", "plain")}
+    curve = rows["curve"]["mvss-gt"]["curve"]
+    assert [(p["scenes"], p["pairs"]) for p in curve] == [(1, 2), (2, 4)]
+    assert "curve" not in rows["plain"]["mvss-gt"]
+    # stopping to score the held-out scene does not change the pass
+    assert curve[-1]["heldout_scenes"] == rows["plain"]["mvss-gt"]["heldout_scenes"]
+    assert rows["curve"]["mvss-gt"]["run"]["steps"] == 4
+    assert (tmp_path / "curve" / "curve.png").is_file()
+    assert "Learning curve" in (tmp_path / "curve" / "report.md").read_text()

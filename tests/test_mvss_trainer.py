@@ -1,6 +1,8 @@
 """End-to-end MVSS steps on a tiny 64x48 synthetic target scene: a step trains and logs; resume is exact."""
 import copy
 
+import json
+
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -112,8 +114,12 @@ def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path):
     part = _segmenter(pretrained)
     adapt([scene], part, cfg, out_dir=tmp_path / "part", stop_after=2)  # "interrupted" after 2 steps
     again = _segmenter(pretrained)  # a fresh process would start from the shipped weights
+    first = json.loads((tmp_path / "part" / "summary.json").read_text())
     res = adapt([scene], again, cfg, out_dir=tmp_path / "part")
     assert res.steps == 4
+    # the speed of a resumed pass counts the time of both calls
+    assert res.wall_seconds > first["wall_seconds"] > 0
+    assert res.seconds["step"] > first["seconds_by_stage"]["step"]
     for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
         assert torch.equal(a, b)
     strip = lambda recs: [{k: v for k, v in r.items() if k != "seconds"} for r in recs]  # noqa: E731

@@ -24,10 +24,11 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter
+from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter, read_checkpoint
 from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
 from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
-from adapt.mvss.trainer import adapt
+from adapt.mvss.pairs import schedule
+from adapt.mvss.trainer import CHECKPOINT, adapt
 from mvss_geo.errors import ConfigError
 from mvss_geo.io_utils import atomic_write_json
 
@@ -59,6 +60,7 @@ class CompareConfig:
     adapt: dict = field(default_factory=dict)   # AdaptConfig overrides shared by every MVSS row
     overlays: int = 3
     ate_poses: tuple[str, ...] = ("rgbd", "icp", "kiss", "model")  # tracked for the ATE table only (no adaptation)
+    curve: tuple[int, ...] = ()  # held-out F of the default MVSS row after this many adapted scenes (learning curve)
 
     @classmethod
     def full(cls, **kw) -> "CompareConfig":
@@ -198,7 +200,62 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
     if name != "supervised":
         d.pop("supervised_weights")
         d.pop("supervised_steps")
+    if name != f"mvss-{cfg.default_pose}":
+        d.pop("curve")
     return d
+
+
+def curve_milestones(cfg: CompareConfig, acfg: AdaptConfig, lengths: list[int]) -> list[tuple[int, int]]:
+    """(scenes, pairs done) at which the learning curve is measured, before the end of the pass.
+
+    Sequential order: after the last pair of the k-th scene. Interleaved order (every scene from
+    the start): after the share k / N of the pass, i.e. as many pairs as k scenes hold.
+    """
+    plan = schedule(lengths, acfg.gap, acfg.stride, acfg.max_pairs_per_sequence, acfg.order)
+    out = []
+    for k in sorted(set(cfg.curve)):
+        if not 0 < k < len(lengths):
+            continue
+        if acfg.order == "sequential":
+            n = sum(1 for p in plan if p.sequence < k)
+        else:
+            n = round(len(plan) * k / len(lengths))
+        if 0 < n < len(plan) and all(n != m for _, m in out):
+            out.append((k, n))
+    return out
+
+
+def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_seqs, held_seqs, run_dir: Path,
+                      trajectory_dir: Path, progress: bool):
+    """One adaptation pass, stopped at each milestone of `cfg.curve` to score the held-out scenes.
+
+    Each stop leaves a checkpoint (adapt() writes one when a call ends), so the pass resumes and
+    continues exactly where it stopped; points already measured are read back from curve.json.
+    """
+    curve_path = run_dir / "curve.json"
+    points = json.loads(curve_path.read_text()) if curve_path.is_file() else []
+    meta = {"command": "mvss compare", "row": name}
+    for k, n in curve_milestones(cfg, acfg, [len(s) for s in adapt_seqs]):
+        if any(p["pairs"] == n for p in points):
+            continue
+        ckpt = run_dir / CHECKPOINT
+        done = int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
+        if done > n:
+            raise ConfigError(f"mvss compare: {ckpt} is past the curve point at {n} pairs ({done} done) but "
+                              f"{curve_path} has no such point; delete {run_dir} to rerun the row")
+        adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
+              meta=meta, trajectory_dir=trajectory_dir)
+        h = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+        points.append({"scenes": k, "pairs": n, "heldout_scenes": h})
+        atomic_write_json(curve_path, points)
+        log.info("row %s: after %d scenes (%d pairs) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
+                 h["overlap_f"], h["boundary_f"])
+    res = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, meta=meta,
+                trajectory_dir=trajectory_dir)
+    for i, s in enumerate(adapt_seqs):  # trajectories of the scenes tracked in earlier calls (read from the cache)
+        res.poses.prepare(i, s, trajectory_dir)
+    res.trajectories = dict(res.poses.trajectories)
+    return res, points
 
 
 def finetune_supervised(weights: str, sequences, steps: int, out: Path) -> Path:
@@ -227,8 +284,13 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     if overrides is not None:
         acfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
         log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
-        res = adapt(adapt_seqs, seg, acfg, out_dir=out_dir / "runs" / name, resume=True, progress=progress,
-                    meta={"command": "mvss compare", "row": name}, trajectory_dir=out_dir / "trajectories")
+        if cfg.curve and name == f"mvss-{cfg.default_pose}":
+            res, curve = _adapt_with_curve(name, seg, acfg, cfg, adapt_seqs, held_seqs, out_dir / "runs" / name,
+                                           out_dir / "trajectories", progress)
+        else:
+            res, curve = adapt(adapt_seqs, seg, acfg, out_dir=out_dir / "runs" / name, resume=True, progress=progress,
+                               meta={"command": "mvss compare", "row": name},
+                               trajectory_dir=out_dir / "trajectories"), None
         row["adapt_config"] = acfg.to_dict()
         row["run"] = res.as_dict()
         if acfg.pose == "sfm":
@@ -243,6 +305,9 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     row["adapted_scenes"] = summarize(evaluate_segmenter(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["heldout_scenes"] = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["eval_seconds"] = time.perf_counter() - t0
+    if overrides is not None and curve is not None:
+        row["curve"] = curve + [{"scenes": len(adapt_seqs), "pairs": row["run"]["steps"],
+                                 "heldout_scenes": row["heldout_scenes"]}]
     if cfg.overlays:
         from adapt.mvss.report import write_overlays
 

@@ -113,6 +113,34 @@ def plot_gap_sweep(rows: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+def plot_curve(rows: list[dict], path: Path) -> None:
+    """Held-out F of the default MVSS row against adapted scenes, with the pretrained and supervised
+    levels and the 75 % gap target."""
+    by = {r["name"]: r for r in rows}
+    mv = next((r for r in rows if r.get("curve")), None)
+    if mv is None:
+        return
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    k = [0] + [p["scenes"] for p in mv["curve"]]
+    pre = by.get("pretrained")
+    for key, style in (("overlap_f", "o-"), ("boundary_f", "s-")):
+        start = [pre["heldout_scenes"][key]] if pre else [float("nan")]
+        ax.plot(k, start + [p["heldout_scenes"][key] for p in mv["curve"]], style, label=key.replace("_", " ").title())
+    sup = by.get("supervised")
+    if pre and sup:
+        lo, hi = pre["heldout_scenes"]["overlap_f"], sup["heldout_scenes"]["overlap_f"]
+        ax.axhline(hi, color="k", lw=0.8, ls="--", label=f"supervised Overlap F {hi:.1f}")
+        ax.axhline(lo + 0.75 * (hi - lo), color="tab:red", lw=0.8, ls=":", label="75 % of the gap")
+    ax.set_xscale("symlog", linthresh=1)
+    ax.set_xlabel("adapted scenes (one pass)")
+    ax.set_ylabel("% (held-out scenes)")
+    ax.set_title(mv["name"])
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def _save(fig, path: Path) -> None:
     import io
 
@@ -148,6 +176,7 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
     plot_ate(rows, out_dir / "ate_per_pose.png", report.get("ate_only") or [])
     gap_rows = [r for r in rows if r["name"] == f"mvss-{default_pose}" or r["name"].startswith(f"mvss-{default_pose}-gap")]
     plot_gap_sweep(gap_rows, out_dir / "gap_sweep.png")
+    plot_curve(rows, out_dir / "curve.png")
     cfg = report["config"]
     t = report["targets"]
     md = ["# MVSS comparison on the synthetic target benchmark", ""]
@@ -164,6 +193,17 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         for r in sorted(gap_rows, key=lambda r: r["adapt_config"]["gap"]):
             s = r["heldout_scenes"]
             md.append(f"| {r['adapt_config']['gap']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + " |")
+    curve_row = next((r for r in rows if r.get("curve")), None)
+    if curve_row:
+        by = {r["name"]: r for r in rows}
+        pre, sup = by.get("pretrained"), by.get("supervised")
+        gap = (sup["heldout_scenes"]["overlap_f"] - pre["heldout_scenes"]["overlap_f"]) if pre and sup else None
+        md += ["", f"## Learning curve ({curve_row['name']}, held-out scenes during the one pass)", "",
+               "| adapted scenes | pairs | Overlap F | Boundary F | gap recovered |", "|---|---|---|---|---|"]
+        for p in curve_row["curve"]:
+            h = p["heldout_scenes"]
+            rec = f"{100 * (h['overlap_f'] - pre['heldout_scenes']['overlap_f']) / gap:.0f} %" if gap else ""
+            md.append(f"| {p['scenes']} | {p['pairs']} | {h['overlap_f']:.1f} | {h['boundary_f']:.1f} | {rec} |")
     if report.get("ate_only"):
         md += ["", "## Pose sources on the adapted scenes (tracking only)", "",
                "| pose source | ATE RMSE (cm) | reliable frames | ms / frame |", "|---|---|---|---|"]
@@ -185,7 +225,8 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         md.append(f"- speed ({default_pose}, end to end incl. tracking): {t['pairs_per_second']:.2f} pairs/s; "
                   "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in t["seconds_by_stage"].items()))
         md.append(f"- peak memory of the compare process: {t['peak_rss_mb']:.0f} MB")
-    md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`; overlays (image | gt | [pretrained |] this row, on the first held-out scene): "
+    md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`" + (", `curve.png`" if curve_row else "")
+           + "; overlays (image | gt | [pretrained |] this row, on the first held-out scene): "
            "`overlays/ROW/`.", ""]
     paths["md"] = str(atomic_write_text(out_dir / "report.md", "\n".join(md)))
     return paths

@@ -295,7 +295,8 @@ class MVSSTrainer:
             "poses": self.poses.state_dict(), "config": self.config.to_dict(),
             "teacher": self.teacher.state_dict() if self.teacher is not None else None,
             "counters": {"steps": r.steps, "trained": r.trained, "skipped_pose": r.skipped_pose,
-                         "skipped_no_match": r.skipped_no_match, "matched_total": r.matched_total},
+                         "skipped_no_match": r.skipped_no_match, "matched_total": r.matched_total,
+                         "seconds": dict(r.seconds), "wall_seconds": r.wall_seconds},
         }
 
     def load_training_state(self, state: dict) -> None:
@@ -362,6 +363,8 @@ def adapt(
     def save(done: bool) -> None:
         if ckpt_path is None:
             return
+        # a resumed run's speed counts every call's time, as its step counters do
+        trainer.result.wall_seconds = wall_before + time.perf_counter() - t_start
         save_checkpoint(ckpt_path, segmenter.network, segmenter.size, segmenter.clustering,
                         training=trainer.training_state(done), meta={**(meta or {}), "kind": "mvss-adapted"})
 
@@ -371,6 +374,7 @@ def adapt(
 
         bar = tqdm(total=len(plan), initial=trainer.step_index, desc="adapt", unit="pair")
     t_start = time.perf_counter()
+    wall_before = trainer.result.wall_seconds
     cache: dict[tuple[int, int], tuple] = {}
     prepared: set[int] = set()
     done_here = 0
@@ -407,7 +411,7 @@ def adapt(
     finished = trainer.step_index >= len(plan)
     save(finished)
     res = trainer.result
-    res.wall_seconds += time.perf_counter() - t_start
+    res.wall_seconds = wall_before + time.perf_counter() - t_start
     res.peak_rss_mb = peak_rss_mb()
     res.out_dir = out_dir
     res.trajectories = dict(trainer.poses.trajectories)

@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ate-poses", default=None,
                    help="comma-separated pose sources tracked on the adapt scenes for the ATE table only "
                         "(reduced: rgbd,icp,kiss,model)")
+    p.add_argument("--curve", default=None, metavar="K,K,...",
+                   help="learning curve: score the held-out scenes during the default MVSS row's pass, after "
+                        "K adapted scenes for each K (e.g. 2,8,32 with --adapt-scenes 100); curve.png and a table")
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--no-paper-row", action="store_true",
                    help="skip the row of MVSS as published (AdaptConfig.paper(), default pose source)")
@@ -67,6 +70,8 @@ def build_config(args: argparse.Namespace):
         kw["ate_poses"] = tuple(x.strip() for x in args.ate_poses.split(",") if x.strip())
     if args.gaps:
         kw["gaps"] = tuple(int(x) for x in args.gaps.split(","))
+    if args.curve:
+        kw["curve"] = tuple(int(x) for x in args.curve.split(",") if x.strip())
     adapt_kw = {}
     if args.lr is not None:
         adapt_kw["lr"] = args.lr
