@@ -252,7 +252,26 @@ def test_ema_teacher_follows_the_network_and_resumes_exactly(scene, pretrained, 
     for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
         assert torch.equal(a, b)
     with pytest.raises(ConfigError, match="ema_teacher"):
-        AdaptConfig(ema_teacher=1.0)
+        AdaptConfig(ema_teacher=-0.1)
+
+
+def test_frozen_teacher_keeps_the_pretrained_network(scene, pretrained):
+    """ema_teacher=1: pseudo-labels always come from the network as it was before adapting."""
+    from adapt.mvss.pairs import FramePair
+    from adapt.mvss.trainer import MVSSTrainer
+    from adapt.preprocess import frame_to_tensors
+
+    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32, ema_teacher=1.0)
+    tr = MVSSTrainer(_segmenter(pretrained), cfg)
+    tr.poses.prepare(0, scene)
+    for r, t in ((5, 8), (6, 9)):
+        frames = (scene[r], scene[t])
+        tr.train_pair(FramePair(0, r, t), scene, frames, tuple(frame_to_tensors(f, SIZE) for f in frames))
+    teacher, net = tr.teacher.state_dict(), tr.network.state_dict()
+    assert all(torch.equal(teacher[k], v) for k, v in pretrained.items())
+    assert any(not torch.equal(net[k], v) for k, v in pretrained.items())
+    with pytest.raises(ConfigError, match="ema_teacher"):
+        AdaptConfig(ema_teacher=1.5)
 
 
 def test_background_weight_follows_the_table_share(scene, pretrained, tmp_path):

@@ -44,7 +44,8 @@ class AdaptConfig:
                                        # Default measured, docs/adaptation.md "Why self-training degraded the network"
     background_ignore_both_sides: bool = False  # the same below the plane too: the background is the plane alone
     ema_teacher: float = 0.0           # > 0: pseudo-labels from an EMA ("mean teacher") copy of the network with this
-                                       # momentum (not in the paper; 0 = the trained network itself, as the paper)
+                                       # momentum (not in the paper; 0 = the trained network itself, as the paper;
+                                       # 1 = a frozen teacher: the network as it was before adapting)
     # --- association
     iou_threshold: float = 0.2         # lambda
     iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min
@@ -97,8 +98,8 @@ class AdaptConfig:
         if self.w_intra_background < 0 or self.background_ignore_above_m < 0:
             raise ConfigError(f"adapt config: w_intra_background ({self.w_intra_background}) and "
                               f"background_ignore_above_m ({self.background_ignore_above_m}) must be >= 0")
-        if not 0.0 <= self.ema_teacher < 1.0:
-            raise ConfigError(f"adapt config: ema_teacher must be in [0, 1), got {self.ema_teacher}")
+        if not 0.0 <= self.ema_teacher <= 1.0:
+            raise ConfigError(f"adapt config: ema_teacher must be in [0, 1], got {self.ema_teacher}")
         if not self.lr > 0:
             raise ConfigError(f"adapt config: lr must be > 0, got {self.lr}")
         self.betas = tuple(self.betas)

@@ -251,6 +251,8 @@ class MVSSTrainer:
     def _update_teacher(self) -> None:
         """teacher <- m * teacher + (1 - m) * network, parameters and buffers (mean teacher)."""
         m = self.config.ema_teacher
+        if m >= 1.0:  # frozen teacher
+            return
         for t, s in zip(self.teacher.state_dict().values(), self.network.state_dict().values()):
             if t.dtype.is_floating_point:
                 t.mul_(m).add_(s.detach(), alpha=1.0 - m)
