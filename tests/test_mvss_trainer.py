@@ -286,3 +286,24 @@ def test_background_weight_follows_the_table_share(scene, pretrained, tmp_path):
         expected = (cfg.w_intra * l["intra"] + cfg.w_intra_background * r["plane_share"] / 2.0 * l["intra_bg"]
                     + cfg.w_mvss * l["mvss"] + cfg.w_dense * l["dense"])
         assert abs(r["total"] - expected) < 1e-3 * max(1.0, abs(expected))
+
+
+def test_falling_object_count_is_reported_once(pretrained, caplog):
+    """The long-pass collapse (fewer and fewer pseudo-label objects) is logged, and kept in the summary."""
+    import logging
+
+    from adapt.mvss.trainer import OBJECTS_WINDOW, MVSSTrainer
+
+    tr = MVSSTrainer(_segmenter(pretrained), AdaptConfig(pose="gt"))
+    for _ in range(OBJECTS_WINDOW):
+        tr._watch_objects(6.0)
+    for _ in range(OBJECTS_WINDOW // 2):
+        tr._watch_objects(5.0)  # natural variation: no warning
+    assert not tr.result.collapse_warned
+    with caplog.at_level(logging.WARNING, logger="adapt.mvss.trainer"):
+        for _ in range(3 * OBJECTS_WINDOW):
+            tr._watch_objects(1.0)
+    assert tr.result.collapse_warned
+    assert sum("collapsing" in r.getMessage() for r in caplog.records) == 1
+    d = tr.result.as_dict()
+    assert d["objects_per_view_early"] == 6.0 and d["objects_per_view_recent"] < 3.0

@@ -56,6 +56,10 @@ log = logging.getLogger(__name__)
 
 STAGES = ("pose", "forward", "clustering", "association", "losses", "step")
 CHECKPOINT = "checkpoint.pt"
+#: pairs over which the pseudo-label object count is averaged (start, and running), and the share of the
+#: start's count below which a collapse is reported
+OBJECTS_WINDOW = 50
+COLLAPSE_RATIO = 0.5
 RUN_LOG = "log.jsonl"
 
 
@@ -68,6 +72,10 @@ class AdaptResult:
     skipped_pose: int = 0
     skipped_no_match: int = 0
     matched_total: int = 0
+    objects_early_sum: float = 0.0   # pseudo-label objects per view over the first OBJECTS_WINDOW associated pairs
+    objects_early_n: int = 0
+    objects_recent: float = 0.0      # running mean over about the last OBJECTS_WINDOW pairs
+    collapse_warned: bool = False
     seconds: dict = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     wall_seconds: float = 0.0
     peak_rss_mb: float = 0.0
@@ -84,6 +92,9 @@ class AdaptResult:
             "steps": self.steps, "trained": self.trained, "skipped_pose": self.skipped_pose,
             "skipped_no_match": self.skipped_no_match, "matched_total": self.matched_total,
             "mean_matched": self.matched_total / self.trained if self.trained else 0.0,
+            "objects_per_view_early": self.objects_early_sum / self.objects_early_n if self.objects_early_n else None,
+            "objects_per_view_recent": self.objects_recent if self.objects_early_n else None,
+            "collapse_warned": self.collapse_warned,
             "seconds_by_stage": self.seconds, "wall_seconds": self.wall_seconds,
             "pairs_per_second": self.pairs_per_second, "peak_rss_mb": self.peak_rss_mb,
             "out_dir": str(self.out_dir) if self.out_dir else None,
@@ -214,6 +225,7 @@ class MVSSTrainer:
                 assoc = associate(lab[0], lab[1], depth_r, depth_t, x_r["K"], pp.T_t_r,
                                   iou_threshold=cfg.iou_threshold, direction=cfg.iou_direction)
             rec.update(objects_r=int(len(assoc.ids_r)), objects_t=int(len(assoc.ids_t)), matched=assoc.n_matched)
+            self._watch_objects(0.5 * (len(assoc.ids_r) + len(assoc.ids_t)))
             if assoc.n_matched == 0:
                 self.result.skipped_no_match += 1
                 rec["skipped"] = "no matched objects"
@@ -246,6 +258,24 @@ class MVSSTrainer:
         self.step_index += 1
         self.result.steps += 1
         return rec
+
+    def _watch_objects(self, n: float) -> None:
+        """Warn (once) when the pseudo-labels hold far fewer objects than at the start: the self-training
+        collapse of long passes (docs/adaptation.md, "Long passes"), which lowers F while the loss falls."""
+        r = self.result
+        if r.objects_early_n < OBJECTS_WINDOW:
+            r.objects_early_sum += n
+            r.objects_early_n += 1
+            r.objects_recent = r.objects_early_sum / r.objects_early_n
+            return
+        r.objects_recent += (n - r.objects_recent) / OBJECTS_WINDOW
+        early = r.objects_early_sum / r.objects_early_n
+        if not r.collapse_warned and early > 0 and r.objects_recent < COLLAPSE_RATIO * early:
+            r.collapse_warned = True
+            log.warning("adapt: step %d: the pseudo-labels now hold %.1f objects per view against %.1f over the first "
+                        "%d pairs; the network may be collapsing (merging objects). Consider ema_teacher=1 (a "
+                        "frozen teacher) for long passes (docs/adaptation.md)", self.step_index, r.objects_recent,
+                        early, OBJECTS_WINDOW)
 
     @torch.no_grad()
     def _update_teacher(self) -> None:
@@ -298,6 +328,8 @@ class MVSSTrainer:
             "teacher": self.teacher.state_dict() if self.teacher is not None else None,
             "counters": {"steps": r.steps, "trained": r.trained, "skipped_pose": r.skipped_pose,
                          "skipped_no_match": r.skipped_no_match, "matched_total": r.matched_total,
+                         "objects_early_sum": r.objects_early_sum, "objects_early_n": r.objects_early_n,
+                         "objects_recent": r.objects_recent, "collapse_warned": r.collapse_warned,
                          "seconds": dict(r.seconds), "wall_seconds": r.wall_seconds},
         }
 
