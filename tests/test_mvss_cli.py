@@ -181,3 +181,25 @@ def test_compare_learning_curve_matches_the_uninterrupted_pass(tmp_path, tiny_ck
     assert rows["curve"]["mvss-gt"]["run"]["steps"] == 4
     assert (tmp_path / "curve" / "curve.png").is_file()
     assert "Learning curve" in (tmp_path / "curve" / "report.md").read_text()
+
+
+def test_long_sequential_benchmarks_render_scenes_on_use():
+    """Above `in_memory_scenes` adapt scenes only the scene in use is held; its frames are the same."""
+    import numpy as np
+
+    from adapt.mvss.compare import CompareConfig, RenderedScene, render_benchmark
+
+    cfg = CompareConfig(adapt_scenes=2, heldout_scenes=1, frames=3, render_size=(64, 48), in_memory_scenes=1)
+    adapt_seqs, held = render_benchmark(cfg)
+    assert all(isinstance(s, RenderedScene) for s in adapt_seqs) and not isinstance(held[0], RenderedScene)
+    eager, _ = render_benchmark(CompareConfig(adapt_scenes=2, heldout_scenes=1, frames=3, render_size=(64, 48)))
+    for lazy_seq, seq in zip(adapt_seqs, eager):
+        assert len(lazy_seq) == len(seq) == 3 and lazy_seq.name == seq.name
+        assert np.array_equal(lazy_seq.gt_poses, seq.gt_poses)
+        for i in range(3):
+            assert np.array_equal(lazy_seq[i].rgb, seq[i].rgb) and np.array_equal(lazy_seq[i].labels, seq[i].labels)
+    assert len(RenderedScene._last) == 1
+    # the interleaved order visits every scene in turn: kept in memory
+    inter, _ = render_benchmark(CompareConfig(adapt_scenes=2, heldout_scenes=1, frames=3, render_size=(64, 48),
+                                              in_memory_scenes=1, adapt={"order": "interleaved"}))
+    assert not any(isinstance(s, RenderedScene) for s in inter)

@@ -30,6 +30,7 @@ from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
 from adapt.mvss.pairs import schedule
 from adapt.mvss.trainer import CHECKPOINT, adapt
 from mvss_geo.errors import ConfigError
+from mvss_geo.frame import RGBDSequence
 from mvss_geo.io_utils import atomic_write_json
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,7 @@ class CompareConfig:
     overlays: int = 3
     ate_poses: tuple[str, ...] = ("rgbd", "icp", "kiss", "model")  # tracked for the ATE table only (no adaptation)
     curve: tuple[int, ...] = ()  # held-out F of the default MVSS row after this many adapted scenes (learning curve)
+    in_memory_scenes: int = 16   # more adapt scenes (sequential order): render each on use instead of all up front
 
     @classmethod
     def full(cls, **kw) -> "CompareConfig":
@@ -91,24 +93,91 @@ def target_config(frames: int):
     return synth
 
 
+class RenderedScene(RGBDSequence):
+    """A benchmark scene rendered on first use; only the scene used last stays in memory.
+
+    Long sequential passes (`mvss compare --adapt-scenes 64`) would otherwise hold every rendered
+    scene (~54 MB per 64-frame scene at 320x240) at once. Rendering is deterministic, so a scene
+    rendered again is the same scene.
+    """
+
+    _last: dict = {}  # {key: InMemorySequence}: at most one scene, shared by every RenderedScene
+
+    def __init__(self, synth, seed: int, frames: int, size: tuple[int, int], name: str) -> None:
+        self.path = Path("<render>")
+        self.name = name
+        self._key = (repr(synth), seed, frames, tuple(size))
+        self._args = (synth, seed, frames, tuple(size))
+        self._n = frames
+        self._meta: dict = {}  # K, timestamps, names, poses: small, kept after the first render
+
+    def _scene(self):
+        from mvss_geo.synth import render_sequence
+
+        if self._key not in RenderedScene._last:
+            RenderedScene._last.clear()
+            synth, seed, frames, size = self._args
+            scene = render_sequence(synth, seed, frames, size)
+            RenderedScene._last[self._key] = scene
+            if not self._meta:
+                self._meta = {"K": scene.K, "timestamps": scene.timestamps, "frame_names": scene.frame_names,
+                              "gt_poses": scene.gt_poses}
+        return RenderedScene._last[self._key]
+
+    def _get(self, key: str):
+        if not self._meta:
+            self._scene()
+        return self._meta[key]
+
+    def __len__(self) -> int:
+        return self._n
+
+    def load(self, index: int):
+        return self._scene().load(index)
+
+    @property
+    def K(self) -> np.ndarray:
+        return self._get("K")
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._get("timestamps")
+
+    @property
+    def frame_names(self) -> list[str]:
+        return self._get("frame_names")
+
+    @property
+    def gt_poses(self):
+        return self._get("gt_poses")
+
+
 def render_benchmark(cfg: CompareConfig, progress: bool = False) -> tuple[list, list]:
-    """(adapt sequences, held-out sequences) rendered in memory."""
+    """(adapt sequences, held-out sequences). Rendered in memory, except the adapt scenes of a
+    sequential pass over more than `cfg.in_memory_scenes` scenes (RenderedScene: on use)."""
     from mvss_geo.datasets.graspnet_writer import scene_seed, split_scene_ids
     from mvss_geo.synth import render_sequence
 
     synth = target_config(cfg.frames)
+    lazy = (cfg.adapt_scenes > cfg.in_memory_scenes
+            and cfg.adapt.get("order", AdaptConfig().order) == "sequential")
     out = []
     for split, n in (("adapt", cfg.adapt_scenes), ("heldout", cfg.heldout_scenes)):
         seqs = []
         ids = split_scene_ids("target", split, n)
         it = ids
-        if progress:
+        if progress and not (lazy and split == "adapt"):
             from tqdm import tqdm
 
             it = tqdm(ids, desc=f"render {split}", unit="scene")
         for sid in it:
-            seq = render_sequence(synth, scene_seed(cfg.seed, "target", sid), cfg.frames, tuple(cfg.render_size))
-            seq.name = f"target-{split}-{sid:04d}"
+            name = f"target-{split}-{sid:04d}"
+            seed = scene_seed(cfg.seed, "target", sid)
+            if lazy and split == "adapt":
+                seqs.append(RenderedScene(synth, seed, cfg.frames, tuple(cfg.render_size), name))
+                continue
+            seq = render_sequence(synth, seed, cfg.frames, tuple(cfg.render_size))
+            seq.name = name
             seqs.append(seq)
         out.append(seqs)
     return out[0], out[1]
@@ -200,6 +269,7 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
     if name != "supervised":
         d.pop("supervised_weights")
         d.pop("supervised_steps")
+    d.pop("in_memory_scenes")  # how the scenes are held, not what they are
     if name != f"mvss-{cfg.default_pose}":
         d.pop("curve")
     return d

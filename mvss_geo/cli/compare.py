@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--curve", default=None, metavar="K,K,...",
                    help="learning curve: score the held-out scenes during the default MVSS row's pass, after "
                         "K adapted scenes for each K (e.g. 2,8,32 with --adapt-scenes 100); curve.png and a table")
+    p.add_argument("--in-memory-scenes", type=int, default=None,
+                   help="with more adapt scenes than this (sequential order) each scene is rendered when used "
+                        "instead of all up front, so memory does not grow with the scenes (default 16)")
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--no-paper-row", action="store_true",
                    help="skip the row of MVSS as published (AdaptConfig.paper(), default pose source)")
@@ -59,7 +62,7 @@ def build_config(args: argparse.Namespace):
                 "paper_row": not args.no_paper_row,
                 "weights": args.weights, "supervised_weights": args.supervised_weights,
                 "supervised_steps": args.supervised_steps}
-    for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames"):
+    for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames", "in_memory_scenes"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
     if args.render_size:
