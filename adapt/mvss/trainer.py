@@ -58,7 +58,7 @@ STAGES = ("pose", "forward", "clustering", "association", "losses", "step")
 CHECKPOINT = "checkpoint.pt"
 #: pairs over which the pseudo-label object count is averaged (start, and running), and the share of the
 #: start's count below which a collapse is reported
-OBJECTS_WINDOW = 50
+OBJECTS_WINDOW = 100  # about two 54-pair scenes: one scene with few objects is not a collapse
 COLLAPSE_RATIO = 0.5
 RUN_LOG = "log.jsonl"
 
