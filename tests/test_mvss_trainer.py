@@ -124,6 +124,10 @@ def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path):
         assert torch.equal(a, b)
     strip = lambda recs: [{k: v for k, v in r.items() if k != "seconds"} for r in recs]  # noqa: E731
     assert strip(read_log(tmp_path / "full" / "log.jsonl")) == strip(read_log(tmp_path / "part" / "log.jsonl"))
+    # a resumed pass over several scenes reports the trajectories of the ones finished before it too
+    two = cfg.replace(max_pairs_per_sequence=2)
+    adapt([scene, scene], _segmenter(pretrained), two, out_dir=tmp_path / "two", stop_after=2)
+    assert set(adapt([scene, scene], _segmenter(pretrained), two, out_dir=tmp_path / "two").trajectories) == {0, 1}
     # resuming with other options is refused
     with pytest.raises(ConfigError, match="other options"):
         adapt([scene], _segmenter(pretrained), cfg.replace(lr=1e-2), out_dir=tmp_path / "part")

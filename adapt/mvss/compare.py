@@ -106,8 +106,8 @@ class RenderedScene(RGBDSequence):
     def __init__(self, synth, seed: int, frames: int, size: tuple[int, int], name: str) -> None:
         self.path = Path("<render>")
         self.name = name
-        self._key = (repr(synth), seed, frames, tuple(size))
         self._args = (synth, seed, frames, tuple(size))
+        self._key = repr(self._args)
         self._n = frames
         self._meta: dict = {}  # K, timestamps, names, poses: small, kept after the first render
 
@@ -305,16 +305,16 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
     curve_path = run_dir / "curve.json"
     points = json.loads(curve_path.read_text()) if curve_path.is_file() else []
     meta = {"command": "mvss compare", "row": name}
+    ckpt = run_dir / CHECKPOINT
+    done = int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
     for k, n in curve_milestones(cfg, acfg, [len(s) for s in adapt_seqs]):
         if any(p["pairs"] == n for p in points):
             continue
-        ckpt = run_dir / CHECKPOINT
-        done = int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
         if done > n:
             raise ConfigError(f"mvss compare: {ckpt} is past the curve point at {n} pairs ({done} done) but "
                               f"{curve_path} has no such point; delete {run_dir} to rerun the row")
-        adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
-              meta=meta, trajectory_dir=trajectory_dir)
+        done = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
+                     meta=meta, trajectory_dir=trajectory_dir).steps
         h = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
         points.append({"scenes": k, "pairs": n, "heldout_scenes": h})
         atomic_write_json(curve_path, points)
@@ -322,9 +322,6 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
                  h["overlap_f"], h["boundary_f"])
     res = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, meta=meta,
                 trajectory_dir=trajectory_dir)
-    for i, s in enumerate(adapt_seqs):  # trajectories of the scenes tracked in earlier calls (read from the cache)
-        res.poses.prepare(i, s, trajectory_dir)
-    res.trajectories = dict(res.poses.trajectories)
     return res, points
 
 

@@ -411,6 +411,12 @@ def adapt(
     wall_before = trainer.result.wall_seconds
     cache: dict[tuple[int, int], tuple] = {}
     prepared: set[int] = set()
+    # a resumed pass also reports the trajectories of the scenes finished before it (tracked ones come from
+    # the cache; sfm's one-time pretraining is in its restored state)
+    for i in sorted({p.sequence for p in plan[:trainer.step_index]}):
+        with _Timer(trainer.result.seconds)("pose"):
+            trainer.poses.prepare(i, sequences[i], trajectory_dir or out_dir)
+        prepared.add(i)
     done_here = 0
     for pair in plan[trainer.step_index:]:
         if stop_after is not None and done_here >= stop_after:
