@@ -55,6 +55,10 @@ BACKENDS = {
     "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),
     "posegraph-loop": ("posegraph", {"loop_closure": True}),
     "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
+    # photometric (Intensity) registrations only, consecutive and keyframe edges: no depth term
+    "posegraph-intensity": ("posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2, "method": "Intensity"}}),
+    "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": {"downsample": 2, "source_stride": 2,
+                                                                                       "method": "Intensity"}}),
     "posegraph-kf4": ("posegraph", {"keyframe_every": 4}),
     "posegraph-kf5": ("posegraph", {"keyframe_every": 5}),
     # faster keyframe edges (5 iterations per level, x2 target): ~24 instead of ~20 fps
