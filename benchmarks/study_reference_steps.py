@@ -12,6 +12,8 @@ each, what the ATE of the reference against itself with that step replaced by th
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -32,9 +34,49 @@ def cloud(frame, voxel: float, depth_max: float):
     return pc
 
 
-def main(argv=None) -> int:
+@dataclass
+class StepCheck:
+    """One reference step (frame `index - 1` -> `index`) checked against the two depth clouds."""
+
+    index: int
+    step_m: float          # length of the reference's step
+    fitness_reference: float
+    fitness_refined: float
+    moved_m: float         # how far ICP moves the reference step
+    T_refined: np.ndarray  # refined T_prev_cur (frame index's camera -> frame index-1's)
+
+
+def check_reference_steps(seq, voxel: float = 0.01, depth_max: float = 3.0, max_distance: float = 0.02,
+                          indices: Optional[Sequence[int]] = None) -> list[StepCheck]:
+    """Check the reference's consecutive steps (frames `indices`, default all) against the depth."""
     import open3d as o3d
 
+    gt = np.asarray(seq.gt_poses, dtype=np.float64)
+    reg = o3d.pipelines.registration
+    idx = list(range(len(seq))) if indices is None else list(indices)
+    out = []
+    prev = cloud(seq[idx[0]], voxel, depth_max)
+    for a, b in zip(idx[:-1], idx[1:]):
+        cur = cloud(seq[b], voxel, depth_max)
+        T_ref = np.linalg.inv(gt[a]) @ gt[b]
+        fit_ref = reg.evaluate_registration(cur, prev, max_distance, T_ref).fitness
+        res = reg.registration_icp(cur, prev, 2.5 * max_distance, T_ref, reg.TransformationEstimationPointToPlane())
+        fit_icp = reg.evaluate_registration(cur, prev, max_distance, res.transformation).fitness
+        out.append(StepCheck(b, float(np.linalg.norm(T_ref[:3, 3])), float(fit_ref), float(fit_icp),
+                             float(np.linalg.norm(res.transformation[:3, 3] - T_ref[:3, 3])),
+                             np.asarray(res.transformation)))
+        prev = cur
+    return out
+
+
+def replace_step(gt: np.ndarray, index: int, T_prev_cur: np.ndarray) -> np.ndarray:
+    """The reference with step index-1 -> index replaced by T_prev_cur (later poses moved rigidly)."""
+    fixed = np.array(gt, dtype=np.float64, copy=True)
+    fixed[index:] = np.einsum("ij,njk->nik", gt[index - 1] @ T_prev_cur @ np.linalg.inv(gt[index]), gt[index:])
+    return fixed
+
+
+def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("sequence")
@@ -47,28 +89,15 @@ def main(argv=None) -> int:
     if seq.gt_poses is None:
         raise SystemExit(f"{args.sequence}: no reference poses")
     gt = np.asarray(seq.gt_poses, dtype=np.float64)
-    reg = o3d.pipelines.registration
-    rows = []
-    prev = cloud(seq[0], args.voxel, args.depth_max)
-    for i in range(1, len(seq)):
-        cur = cloud(seq[i], args.voxel, args.depth_max)
-        T_ref = np.linalg.inv(gt[i - 1]) @ gt[i]  # frame i's camera -> frame i-1's
-        fit_ref = reg.evaluate_registration(cur, prev, args.max_distance, T_ref).fitness
-        res = reg.registration_icp(cur, prev, 2.5 * args.max_distance, T_ref,
-                                   reg.TransformationEstimationPointToPlane())
-        moved = float(np.linalg.norm(res.transformation[:3, 3] - T_ref[:3, 3]))
-        fit_icp = reg.evaluate_registration(cur, prev, args.max_distance, res.transformation).fitness
-        rows.append((i, float(np.linalg.norm(T_ref[:3, 3])), fit_ref, fit_icp, moved, res.transformation))
-        prev = cur
-    moved_all = np.array([r[4] for r in rows])
+    rows = check_reference_steps(seq, args.voxel, args.depth_max, args.max_distance)
+    moved = np.array([r.moved_m for r in rows])
     print(f"{seq.name or args.sequence}: {len(rows)} steps; ICP moves the reference step by median "
-          f"{1000 * np.median(moved_all):.1f} mm, 95th percentile {1000 * np.percentile(moved_all, 95):.1f} mm")
+          f"{1000 * np.median(moved):.1f} mm, 95th percentile {1000 * np.percentile(moved, 95):.1f} mm")
     print("step        reference step  fitness ref -> refined  refinement moves  ATE of the reference with the step replaced")
-    for i, step, fr, fi, mv, T in sorted(rows, key=lambda r: -r[4])[: args.top]:
-        fixed = gt.copy()
-        fixed[i:] = np.einsum("ij,njk->nik", gt[i - 1] @ T @ np.linalg.inv(gt[i]), gt[i:])
-        print(f"{i - 1:4d} -> {i:<4d}  {1000 * step:8.1f} mm      {fr:.3f} -> {fi:.3f}       {1000 * mv:7.1f} mm"
-              f"        {100 * ate(gt, fixed).stats.rmse:.2f} cm")
+    for r in sorted(rows, key=lambda r: -r.moved_m)[: args.top]:
+        fixed = replace_step(gt, r.index, r.T_refined)
+        print(f"{r.index - 1:4d} -> {r.index:<4d}  {1000 * r.step_m:8.1f} mm      {r.fitness_reference:.3f} -> "
+              f"{r.fitness_refined:.3f}       {1000 * r.moved_m:7.1f} mm        {100 * ate(gt, fixed).stats.rmse:.2f} cm")
     return 0
 
 
