@@ -55,7 +55,7 @@ BACKENDS = {
     "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),
     "posegraph-loop": ("posegraph", {"loop_closure": True}),
     "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
-    # photometric (Intensity) registrations only, consecutive and keyframe edges: no depth term
+    # Intensity registrations for consecutive and keyframe edges: depth warps the image, no depth residual
     "posegraph-intensity": ("posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2, "method": "Intensity"}}),
     "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": {"downsample": 2, "source_stride": 2,
                                                                                        "method": "Intensity"}}),

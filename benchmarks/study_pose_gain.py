@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     p.add_argument("sequences", nargs="+", metavar="SEQ", help="sequences with ground-truth poses")
     p.add_argument("--weights", help="exported pose weights (mvss export-pose); omit for the loss scan only")
     p.add_argument("--gaps", default="1,4", help="frame gaps of the gain pairs")
-    p.add_argument("--every", type=int, default=2, help="use every N-th start frame")
+    p.add_argument("--every", type=int, default=2, help="gain: every N-th start frame (loss scan: every 3N-th)")
     p.add_argument("--scan", action="store_true", help="also scan the loss along the true motion")
     p.add_argument("--scan-gap", type=int, default=2)
     p.add_argument("--size", default="160x120", help="loss scan resolution WIDTHxHEIGHT")

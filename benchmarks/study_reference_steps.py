@@ -18,17 +18,16 @@ from typing import Optional, Sequence
 import numpy as np
 
 from mvss_geo.datasets import open_sequence
+from mvss_geo.geometry import depth_to_points
 from mvss_geo.metrics.trajectory import ate
 
 
 def cloud(frame, voxel: float, depth_max: float):
+    """The frame's depth (up to depth_max) as a voxel-downsampled Open3D cloud with normals."""
     import open3d as o3d
 
-    d = frame.depth_m.astype(np.float32)
-    K = frame.K
-    v, u = np.nonzero((d > 0.1) & (d < depth_max))
-    z = d[v, u]
-    pts = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    depth = np.where(frame.depth_m < depth_max, frame.depth_m, 0.0)
+    pts = depth_to_points(depth, frame.K)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64))).voxel_down_sample(voxel)
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(5 * voxel, 30))
     return pc

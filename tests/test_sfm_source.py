@@ -83,3 +83,28 @@ def test_keyframe_tracking_registers_to_keyframes():
     np.testing.assert_allclose(x, [0, -0.1, -0.1, -0.1, -0.2, -0.2, -0.2], atol=1e-6)
     with pytest.raises(ConfigError):
         SfMPoseSource(net=ConstantPoseNet([0] * 6), keyframe_stride=0)
+
+
+def test_self_training_on_the_tracked_sequence(tmp_path):
+    """self_train_steps: the network trains on the sequence before tracking it (no poses read), from the
+    given weights on every call (same result twice), leaving the weights file as it was."""
+    from adapt.pose.losses import PoseLossConfig
+    from adapt.pose.train import TrainConfig, train_pose
+    from mvss_geo.metrics.trajectory import ate
+
+    seq = plane_sequence(12, step_m=0.02, step_rad=0.005)
+    cfg = TrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, pivot="depth", symmetric=True,
+                      loss=PoseLossConfig(photometric="ssim", use_exp=False), checkpoint_every=0)
+    path = tmp_path / "w.pt"
+    train_pose([plane_sequence(6, seed=3)], cfg, out=path)
+    before = path.read_bytes()
+    plain = SfMPoseSource(weights=str(path), keyframe_stride=1, threads=1).track(seq)
+    src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=60, threads=1)
+    first, second = src.track(seq), src.track(seq)
+    assert path.read_bytes() == before
+    np.testing.assert_array_equal(first.T_world_cam, second.T_world_cam)
+    gt = np.asarray(seq.gt_poses)
+    e_plain, e_self = ate(gt, plain.T_world_cam).stats.rmse, ate(gt, first.T_world_cam).stats.rmse
+    assert e_self < 0.5 * e_plain, (e_plain, e_self)
+    with pytest.raises(ConfigError):
+        SfMPoseSource(weights=str(path), self_train_steps=-1)

@@ -41,6 +41,12 @@ class SfMPoseSource(PoseSource):
             instead of the previous frame (see `track`). Default: the checkpoint's
             config["track"]["keyframe_stride"] (set by `export_weights`), else 8 (on 7-Scenes frames
             0-299 a net of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1, docs/sfm.md).
+        self_train_steps: before `track`, train the network this many steps on the sequence it is
+            about to track, without labels (L_pose with the checkpoint's loss, gaps and learning rate;
+            the online use of MVSS); 0: track with the weights as given. Each `track` call starts again
+            from the given weights; `estimate` does not train; the weights file is not changed.
+        self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
+        seed: pair order of the self-training (deterministic for a seed).
     """
 
     name = "sfm"
@@ -48,7 +54,8 @@ class SfMPoseSource(PoseSource):
     def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
-                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None) -> None:
+                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None,
+                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -70,6 +77,15 @@ class SfMPoseSource(PoseSource):
         if int(keyframe_stride) < 1:
             raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {keyframe_stride}")
         self.keyframe_stride = int(keyframe_stride)
+        if int(self_train_steps) < 0:
+            raise ConfigError(f"sfm pose source: self_train_steps must be >= 0, got {self_train_steps}")
+        self.self_train_steps = int(self_train_steps)
+        self.self_train_max_gap = self_train_max_gap
+        self.seed = int(seed)
+        self._train_config = config
+        # each track() self-trains from these weights, so its result depends on its sequence alone
+        self._given_weights = ({k: v.detach().clone() for k, v in net.state_dict().items()}
+                               if self.self_train_steps > 0 else None)
         if threads is not None:
             torch.set_num_threads(int(threads))
 
@@ -112,8 +128,31 @@ class SfMPoseSource(PoseSource):
         T, fit = self.predict([(a, b), (b, a)])
         return self._relative(T[0], T[1], fit[0], fit[1])
 
+    def self_train(self, sequence: RGBDSequence, progress: bool = False) -> None:
+        """Train the network `self_train_steps` steps on `sequence` (no poses read), starting from the
+        weights the source was given, and use the result from now on."""
+        from adapt.pose.losses import PoseLossConfig
+        from adapt.pose.train import TrainConfig, train_pose
+
+        saved = self._train_config
+        loss = PoseLossConfig(**saved["loss"]) if saved.get("loss") else PoseLossConfig()
+        if loss.use_exp and not self.net.output_exp:  # exported weights carry no mask decoder
+            loss = PoseLossConfig(**{**loss.to_dict(), "use_exp": False})
+        cfg = TrainConfig(size=self.size, steps=self.self_train_steps, batch_size=int(saved.get("batch_size", 4)),
+                          lr=float(saved.get("lr", 2e-4)), min_gap=int(saved.get("min_gap", 1)),
+                          max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)), seed=self.seed,
+                          rotation=self.net.rotation, pivot=self.net.pivot, symmetric=self.net.symmetric,
+                          output_exp=self.net.output_exp, loss=loss, checkpoint_every=0)
+        t0 = time.perf_counter()
+        result = train_pose([sequence], cfg, progress=progress,
+                            init={"model": self._given_weights or self.net.state_dict(), "optimizer": None, "step": 0})
+        self.net = result.net
+        log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", cfg.steps,
+                 sequence.name or "the sequence", time.perf_counter() - t0,
+                 result.history[-1]["loss"] if result.history else float("nan"))
+
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain relative poses into camera-to-world poses.
+        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0).
 
         With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
         frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
@@ -124,6 +163,8 @@ class SfMPoseSource(PoseSource):
         n = len(sequence)
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
+        if self.self_train_steps > 0:
+            self.self_train(sequence, progress)
         s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
