@@ -102,6 +102,7 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
     src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=60, threads=1)
     first, second = src.track(seq), src.track(seq)
     assert path.read_bytes() == before
+    assert first.ms_per_frame[0] > 10 * np.median(first.ms_per_frame)  # the training time is counted
     np.testing.assert_array_equal(first.T_world_cam, second.T_world_cam)
     gt = np.asarray(seq.gt_poses)
     e_plain, e_self = ate(gt, plain.T_world_cam).stats.rmse, ate(gt, first.T_world_cam).stats.rmse

@@ -152,7 +152,8 @@ class SfMPoseSource(PoseSource):
                  result.history[-1]["loss"] if result.history else float("nan"))
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0).
+        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0;
+        its time is counted in frame 0's ms, so the mean ms/frame includes it and the median does not).
 
         With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
         frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
@@ -163,8 +164,11 @@ class SfMPoseSource(PoseSource):
         n = len(sequence)
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
+        train_ms = 0.0
         if self.self_train_steps > 0:
+            t_train = time.perf_counter()
             self.self_train(sequence, progress)
+            train_ms = (time.perf_counter() - t_train) * 1e3
         s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
@@ -181,7 +185,7 @@ class SfMPoseSource(PoseSource):
             bar.update(1)
         t0 = time.perf_counter()
         prepared = {0: prepare_frame(sequence[0], self.size)}
-        ms[0] = (time.perf_counter() - t0) * 1e3
+        ms[0] = (time.perf_counter() - t0) * 1e3 + train_ms  # the self-training delays the first pose
         j0 = 1
         while j0 < n:
             t0 = time.perf_counter()
