@@ -44,7 +44,8 @@ class SfMPoseSource(PoseSource):
         self_train_steps: before `track`, train the network this many steps on the sequence it is
             about to track, without labels (L_pose with the checkpoint's loss, gaps and learning rate;
             the online use of MVSS); 0: track with the weights as given. Each `track` call starts again
-            from the given weights; `estimate` does not train; the weights file is not changed.
+            from the given weights; `estimate` does not train (it uses the network of the last `track`);
+            the weights file is not changed.
         self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
         seed: pair order of the self-training (deterministic for a seed).
     """
