@@ -22,6 +22,7 @@ from adapt.pose.data import pair_batch, prepare_frame
 from adapt.pose.losses import PoseLossConfig, photometric_loss
 from adapt.pose.source import SfMPoseSource
 from mvss_geo.datasets import open_sequence
+from mvss_geo.geometry import relative_pose
 
 SCALES = np.array([0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5])
 LOSSES = {
@@ -30,11 +31,6 @@ LOSSES = {
     "l1": PoseLossConfig(photometric="l1", use_exp=False),
     "ssim+automask, 1 scale": PoseLossConfig(photometric="ssim", auto_mask=True, use_exp=False, scales=1),
 }
-
-
-def true_relative(gt: np.ndarray, a: int, b: int) -> np.ndarray:
-    """T_b_a: frame a's camera coordinates -> frame b's (the convention of RelativePose)."""
-    return np.linalg.inv(gt[b]) @ gt[a]
 
 
 def gain(pred: np.ndarray, true: np.ndarray) -> tuple[float, float]:
@@ -51,7 +47,7 @@ def network_gain(src: SfMPoseSource, seq, gaps, every: int) -> list[str]:
         t_true, t_pred, r_true, r_pred = [], [], [], []
         for i in range(0, len(seq) - gap, every):
             rel = src.estimate(seq[i], seq[i + gap])
-            T = true_relative(gt, i, i + gap)
+            T = relative_pose(gt[i], gt[i + gap])  # T_b_a, the convention of RelativePose
             t_true.append(T[:3, 3]); t_pred.append(rel.T_b_a[:3, 3])
             r_true.append(Rotation.from_matrix(T[:3, :3]).as_rotvec())
             r_pred.append(Rotation.from_matrix(rel.T_b_a[:3, :3]).as_rotvec())
@@ -67,7 +63,7 @@ def loss_scan(seq, size: tuple[int, int], gap: int, every: int) -> list[str]:
     totals = {k: np.zeros(len(SCALES)) for k in LOSSES}
     for i in range(0, len(seq) - gap, every):
         batch = pair_batch([(prepare_frame(seq[i], size), prepare_frame(seq[i + gap], size))])
-        T = np.linalg.inv(gt[i + gap]) @ gt[i]  # target (i) points into the reference (i + gap) camera
+        T = relative_pose(gt[i], gt[i + gap])  # target (i) points into the reference (i + gap) camera
         rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
         for j, s in enumerate(SCALES):
             Ts = np.eye(4)

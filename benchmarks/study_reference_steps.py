@@ -18,7 +18,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from mvss_geo.datasets import open_sequence
-from mvss_geo.geometry import depth_to_points
+from mvss_geo.geometry import depth_to_points, relative_pose
 from mvss_geo.metrics.trajectory import ate
 
 
@@ -57,7 +57,7 @@ def check_reference_steps(seq, voxel: float = 0.01, depth_max: float = 3.0, max_
     prev = cloud(seq[idx[0]], voxel, depth_max)
     for a, b in zip(idx[:-1], idx[1:]):
         cur = cloud(seq[b], voxel, depth_max)
-        T_ref = np.linalg.inv(gt[a]) @ gt[b]
+        T_ref = relative_pose(gt[b], gt[a])  # frame b's camera -> frame a's
         fit_ref = reg.evaluate_registration(cur, prev, max_distance, T_ref).fitness
         res = reg.registration_icp(cur, prev, 2.5 * max_distance, T_ref, reg.TransformationEstimationPointToPlane())
         fit_icp = reg.evaluate_registration(cur, prev, max_distance, res.transformation).fitness

@@ -32,7 +32,8 @@ class SfMPairPoses(PairPoses):
 
     def __init__(self, check: str = "trajectory", options: Optional[dict] = None) -> None:
         super().__init__()
-        from adapt.pose import PoseExpNet, PoseLossConfig, SfMPoseSource, load_network
+        from adapt.pose import PoseExpNet, SfMPoseSource, load_network
+        from adapt.pose.train import checkpoint_loss_config
 
         opts = dict(options or {})
         known = {"weights", "size", "pretrain_steps", "pretrain_lr", "max_translation_m", "max_rotation_rad",
@@ -57,26 +58,18 @@ class SfMPairPoses(PairPoses):
         self.source = SfMPoseSource(net=self.net, size=size,
                                     max_translation_m=opts.get("max_translation_m", 0.05),
                                     max_rotation_rad=opts.get("max_rotation_rad", 0.1))
-        loss = dict(ckpt_config.get("loss") or {})
-        if "photometric" in opts:
-            loss["photometric"] = opts["photometric"]
-        if not self.net.output_exp:
-            loss["use_exp"] = False
-        self.loss_cfg = PoseLossConfig(**loss)
+        override = {"photometric": opts["photometric"]} if "photometric" in opts else {}
+        self.loss_cfg = checkpoint_loss_config(ckpt_config.get("loss"), self.net, **override)
         self._pretrained = False
 
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
         """Before the first sequence: optional pose-only pretraining (unsupervised) on that sequence."""
         if self.pretrain_steps and not self._pretrained:
-            from adapt.pose import TrainConfig, train_pose
+            from adapt.pose.train import continue_training
 
-            net = self.net
-            cfg = TrainConfig(size=self.source.size, steps=self.pretrain_steps, lr=self.pretrain_lr, seed=self.seed,
-                              checkpoint_every=0, rotation=net.rotation, pivot=net.pivot, symmetric=net.symmetric,
-                              output_exp=net.output_exp, loss=self.loss_cfg)
             # continue from the current weights (a `weights` checkpoint), fresh optimiser
-            init = {"model": net.state_dict(), "optimizer": None, "step": 0}
-            res = train_pose([sequence], cfg, init=init)
+            res = continue_training(self.net, [sequence], self.source.size, self.pretrain_steps, self.loss_cfg,
+                                    lr=self.pretrain_lr, seed=self.seed)
             self.net.load_state_dict(res.net.state_dict())
             self.net.train()
         self._pretrained = True

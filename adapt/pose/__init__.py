@@ -4,7 +4,7 @@ Public API (imported lazily, so `adapt.pose.baselines` stays torch-free):
     PoseExpNet, pose_vec_to_mat                 (network)
     PoseLossConfig, PoseLossOutput, pose_loss, photometric_loss, explainability_loss   (losses)
     prepare_frame, pair_batch, frame_pair_batch (data)
-    TrainConfig, train_pose                     (train)
+    TrainConfig, train_pose, continue_training, checkpoint_loss_config   (train)
     save_checkpoint, load_checkpoint, load_network (checkpoint)
     SfMPoseSource, refine_pose_vectors          (source, test-time refinement)
 """
@@ -17,7 +17,8 @@ _EXPORTS = {
     "PoseLossConfig": "losses", "PoseLossOutput": "losses", "pose_loss": "losses",
     "photometric_loss": "losses", "explainability_loss": "losses",
     "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PreparedFrame": "data",
-    "TrainConfig": "train", "train_pose": "train",
+    "TrainConfig": "train", "train_pose": "train", "continue_training": "train",
+    "checkpoint_loss_config": "train",
     "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_network": "checkpoint",
     "SfMPoseSource": "source", "refine_pose_vectors": "refine",
 }

@@ -129,28 +129,24 @@ class SfMPoseSource(PoseSource):
         T, fit = self.predict([(a, b), (b, a)])
         return self._relative(T[0], T[1], fit[0], fit[1])
 
-    def self_train(self, sequence: RGBDSequence, progress: bool = False) -> None:
+    def self_train(self, sequence: RGBDSequence, progress: bool = False) -> float:
         """Train the network `self_train_steps` steps on `sequence` (no poses read), starting from the
-        weights the source was given, and use the result from now on."""
-        from adapt.pose.losses import PoseLossConfig
-        from adapt.pose.train import TrainConfig, train_pose
+        weights the source was given, and use the result from now on. Returns the seconds it took."""
+        from adapt.pose.train import checkpoint_loss_config, continue_training
 
         saved = self._train_config
-        loss = PoseLossConfig(**saved["loss"]) if saved.get("loss") else PoseLossConfig()
-        if loss.use_exp and not self.net.output_exp:  # exported weights carry no mask decoder
-            loss = PoseLossConfig(**{**loss.to_dict(), "use_exp": False})
-        cfg = TrainConfig(size=self.size, steps=self.self_train_steps, batch_size=int(saved.get("batch_size", 4)),
-                          lr=float(saved.get("lr", 2e-4)), min_gap=int(saved.get("min_gap", 1)),
-                          max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)), seed=self.seed,
-                          rotation=self.net.rotation, pivot=self.net.pivot, symmetric=self.net.symmetric,
-                          output_exp=self.net.output_exp, loss=loss, checkpoint_every=0)
         t0 = time.perf_counter()
-        result = train_pose([sequence], cfg, progress=progress,
-                            init={"model": self._given_weights or self.net.state_dict(), "optimizer": None, "step": 0})
+        result = continue_training(self.net, [sequence], self.size, self.self_train_steps,
+                                   checkpoint_loss_config(saved.get("loss"), self.net),
+                                   lr=float(saved.get("lr", 2e-4)), seed=self.seed,
+                                   batch_size=int(saved.get("batch_size", 4)), min_gap=int(saved.get("min_gap", 1)),
+                                   max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)),
+                                   weights=self._given_weights, progress=progress)
         self.net = result.net
-        log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", cfg.steps,
-                 sequence.name or "the sequence", time.perf_counter() - t0,
-                 result.history[-1]["loss"] if result.history else float("nan"))
+        seconds = time.perf_counter() - t0
+        log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", result.step,
+                 sequence.name or "the sequence", seconds, result.history[-1]["loss"] if result.history else float("nan"))
+        return seconds
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0;
@@ -165,11 +161,7 @@ class SfMPoseSource(PoseSource):
         n = len(sequence)
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
-        train_ms = 0.0
-        if self.self_train_steps > 0:
-            t_train = time.perf_counter()
-            self.self_train(sequence, progress)
-            train_ms = (time.perf_counter() - t_train) * 1e3
+        train_ms = self.self_train(sequence, progress) * 1e3 if self.self_train_steps > 0 else 0.0
         s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)

@@ -190,3 +190,25 @@ def train_pose(
     return TrainResult(net=net, step=step, history=history, seconds=time.perf_counter() - t_start,
                        median_step_s=float(np.median(times)) if times else float("nan"),
                        optimizer_state=opt.state_dict())
+
+
+def checkpoint_loss_config(saved_loss: Optional[dict], net: PoseExpNet, **override) -> PoseLossConfig:
+    """A checkpoint's loss options (PoseLossConfig defaults where absent) with `override` applied; a
+    network without the mask decoder (e.g. exported weights) trains without explainability weighting."""
+    loss = {**(saved_loss or {}), **override}
+    if not net.output_exp:
+        loss["use_exp"] = False
+    return PoseLossConfig(**loss)
+
+
+def continue_training(net: PoseExpNet, sequences: Sequence[RGBDSequence], size: tuple[int, int], steps: int,
+                      loss: PoseLossConfig, lr: float = 2e-4, seed: int = 0, batch_size: int = 4, min_gap: int = 1,
+                      max_gap: int = 10, weights: Optional[dict] = None, progress: bool = False) -> TrainResult:
+    """Train `net`'s architecture `steps` steps from its weights (or `weights`, a state dict) with a
+    fresh optimiser and no checkpoint file: the pretraining of `mvss adapt --pose sfm` and the
+    self-training of the `sfm` pose source."""
+    cfg = TrainConfig(size=tuple(size), steps=steps, batch_size=batch_size, lr=lr, min_gap=min_gap, max_gap=max_gap,
+                      seed=seed, rotation=net.rotation, pivot=net.pivot, symmetric=net.symmetric,
+                      output_exp=net.output_exp, loss=loss, checkpoint_every=0)
+    init = {"model": weights if weights is not None else net.state_dict(), "optimizer": None, "step": 0}
+    return train_pose(list(sequences), cfg, progress=progress, init=init)
