@@ -1,9 +1,12 @@
-"""Tiny synthetic RGB-D views of a textured plane for the sfm tests (analytic rendering, no files)."""
+"""Tiny synthetic RGB-D views of a textured plane for the sfm tests (analytic rendering, no files), and a
+pose network with a fixed output."""
 from __future__ import annotations
 
 import numpy as np
+import torch
 from scipy.spatial.transform import Rotation
 
+from adapt.pose.network import PoseExpNet
 from mvss_geo.frame import InMemorySequence, RGBDFrame
 from mvss_geo.geometry import se3
 
@@ -44,3 +47,14 @@ def plane_sequence(n: int = 8, **kw) -> InMemorySequence:
     for i, f in enumerate(frames):
         f.timestamp = i / 30.0
     return InMemorySequence(frames=frames, name="plane")
+
+
+class ConstantPoseNet(PoseExpNet):
+    """Returns the same pose vector whatever the order of the images: inconsistent unless zero."""
+
+    def __init__(self, vec):
+        super().__init__(output_exp=False)
+        self.vec = torch.tensor(vec, dtype=torch.float32)
+
+    def forward(self, target, refs):
+        return self.vec.expand(target.shape[0], 1, 6).clone(), []

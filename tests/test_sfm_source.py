@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 
 from adapt.pose.checkpoint import save_checkpoint
 from adapt.pose.network import PoseExpNet
@@ -12,18 +11,7 @@ from adapt.pose.source import SfMPoseSource
 from mvss_geo.errors import ConfigError
 from mvss_geo.geometry import relative_pose
 from odometry import registry
-from sfm_helpers import plane_sequence
-
-
-class ConstantPoseNet(PoseExpNet):
-    """Returns the same pose vector whatever the order of the images: inconsistent unless zero."""
-
-    def __init__(self, vec):
-        super().__init__(output_exp=False)
-        self.vec = torch.tensor(vec, dtype=torch.float32)
-
-    def forward(self, target, refs):
-        return self.vec.expand(target.shape[0], 1, 6).clone(), []
+from sfm_helpers import ConstantPoseNet, plane_sequence
 
 
 def test_registry_finds_sfm_and_baselines_by_entry_point(tmp_path):

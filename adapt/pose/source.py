@@ -19,6 +19,7 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
 from adapt.pose.checkpoint import load_network
 from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
+from adapt.pose.losses import PoseLossConfig
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
 
@@ -48,6 +49,12 @@ class SfMPoseSource(PoseSource):
             the weights file is not changed.
         self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
         seed: pair order of the self-training (deterministic for a seed).
+        motion_gain: factor on every predicted pose vector (1: the network as it is), or "auto": in
+            `track` (after any self-training), the gain with which the chained steps explain views a
+            few frames apart best (`calibrate_gain`, adapt.pose.gain; no labels), used from then on,
+            `estimate` included.
+        gain_pairs: how many view pairs (evenly spread over the sequence) that fit scores.
+        gain_size: (width, height) of the fit's loss; default twice the network size, at most the frames' own.
     """
 
     name = "sfm"
@@ -56,7 +63,8 @@ class SfMPoseSource(PoseSource):
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
                  refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None,
-                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0) -> None:
+                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0,
+                 motion_gain: float | str = 1.0, gain_pairs: int = 64, gain_size: Optional[Sequence[int]] = None) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -83,6 +91,19 @@ class SfMPoseSource(PoseSource):
         self.self_train_steps = int(self_train_steps)
         self.self_train_max_gap = self_train_max_gap
         self.seed = int(seed)
+        self.auto_gain = motion_gain == "auto"
+        try:
+            self.motion_gain = 1.0 if self.auto_gain else float(motion_gain)
+        except (TypeError, ValueError):
+            raise ConfigError(f"sfm pose source: motion_gain must be a positive number or 'auto', got {motion_gain!r}")
+        if not self.motion_gain > 0:
+            raise ConfigError(f"sfm pose source: motion_gain must be a positive number or 'auto', got {motion_gain!r}")
+        if int(gain_pairs) < 1:
+            raise ConfigError(f"sfm pose source: gain_pairs must be >= 1, got {gain_pairs}")
+        self.gain_pairs = int(gain_pairs)
+        if isinstance(gain_size, str):
+            gain_size = [int(v) for v in gain_size.lower().replace("x", ",").split(",")]
+        self.gain_size = tuple(int(v) for v in gain_size) if gain_size else None
         self._train_config = config
         # each track() self-trains from these weights, so its result depends on its sequence alone
         self._given_weights = ({k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -94,8 +115,25 @@ class SfMPoseSource(PoseSource):
     def predict(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> tuple[np.ndarray, np.ndarray]:
         """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability).
 
-        With `refine_steps` > 0 the network's poses are refined photometrically (adapt.pose.refine).
+        The network's vectors are scaled by the motion gain; with `refine_steps` > 0 they are then
+        refined photometrically (adapt.pose.refine).
         """
+        vec, pivot, masks = self._network_vectors(pairs)
+        vec = vec * self.motion_gain
+        if self.refine_steps > 0:
+            tgt = torch.stack([t.rgb_float() for t, _ in pairs])
+            ref = torch.stack([r.rgb_float() for _, r in pairs])
+            depth = torch.stack([t.depth for t, _ in pairs])
+            K = torch.stack([t.K for t, _ in pairs])
+            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation,
+                                      pivot=pivot)
+        T = pose_vec_to_mat(vec, self.net.rotation, pivot).double().numpy()
+        fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
+        return T, fit
+
+    def _network_vectors(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]):
+        """The network's [B x 6] pose vectors (T_ref_tgt), their pivots (None without the pivot
+        parameterisation) and the explainability masks, for (target, reference) pairs."""
         was_training = self.net.training
         self.net.eval()
         tgt = torch.stack([t.rgb_float() for t, _ in pairs])
@@ -103,16 +141,51 @@ class SfMPoseSource(PoseSource):
         with torch.no_grad():
             pose, masks = self.net(tgt * 2 - 1, ref * 2 - 1)
         self.net.train(was_training)
-        vec = pose[:, 0]
         depth = torch.stack([t.depth for t, _ in pairs])
         pivot = pivot_from_depth(depth) if getattr(self.net, "pivot", "none") == "depth" else None
-        if self.refine_steps > 0:
-            K = torch.stack([t.K for t, _ in pairs])
-            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation,
-                                      pivot=pivot)
-        T = pose_vec_to_mat(vec, self.net.rotation, pivot).double().numpy()
-        fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
-        return T, fit
+        return pose[:, 0], pivot, masks
+
+    def calibrate_gain(self, sequence: RGBDSequence) -> float:
+        """Fit the motion gain (adapt.pose.gain) on `sequence` and use it from now on; returns the seconds.
+
+        The network's steps of `track` (same keyframes) are scaled by g and chained; the chained
+        poses between frames `span` = max(4, 2 x keyframe_stride) apart, at `gain_pairs` evenly
+        spread starts, are scored by the view-synthesis loss (L1, 4 scales) at `gain_size`.
+        """
+        from adapt.pose.gain import fit_motion_gain, span_loss_of_gain
+
+        t0 = time.perf_counter()
+        n, s = len(sequence), self.keyframe_stride
+        keyframes = [s * ((j - 1) // s) for j in range(1, n)]
+        small = [prepare_frame(sequence[i], self.size) for i in range(n)]
+        vecs, pivots = [], []
+        for a in range(1, n, self.batch_size):
+            js = range(a, min(n, a + self.batch_size))
+            vec, pivot, _ = self._network_vectors([(small[keyframes[j - 1]], small[j]) for j in js])
+            vecs.append(vec)
+            pivots.append(pivot)
+        vec = torch.cat(vecs)
+        pivot = None if pivots[0] is None else torch.cat(pivots)
+        span = min(max(4, 2 * s), n - 1)
+        starts = sorted({int(round(i)) for i in np.linspace(0, n - 1 - span, min(n - span, self.gain_pairs))})
+        spans = [(i, i + span) for i in starts]
+        w, h = self.size
+        size = self.gain_size or (min(2 * w, sequence[0].width), min(2 * h, sequence[0].height))
+        big = {i: prepare_frame(sequence[i], size) for i in {i for pair in spans for i in pair}}
+        loss_at = span_loss_of_gain(vec, pivot, self.net.rotation, keyframes, spans,
+                                    torch.stack([big[a].rgb_float() for a, _ in spans]),
+                                    torch.stack([big[b].rgb_float() for _, b in spans]),
+                                    torch.stack([big[a].depth for a, _ in spans]),
+                                    torch.stack([big[a].K for a, _ in spans]),
+                                    PoseLossConfig(photometric="l1", use_exp=False))
+        fit = fit_motion_gain(loss_at)
+        self.motion_gain = fit.gain
+        seconds = time.perf_counter() - t0
+        log.log(logging.WARNING if fit.at_edge else logging.INFO,
+                "sfm: motion gain %.3f fitted on %d spans of %d frames of %s at %dx%d (%.0f s)%s", fit.gain,
+                len(spans), span, sequence.name or "the sequence", size[0], size[1], seconds,
+                ": at the edge of the searched range, the network's motion is far off" if fit.at_edge else "")
+        return seconds
 
     def _relative(self, T_fwd: np.ndarray, T_bwd: np.ndarray, fit_f: float, fit_b: float) -> RelativePose:
         fwd = RelativePose(T_fwd, True, float(fit_f))
@@ -149,8 +222,9 @@ class SfMPoseSource(PoseSource):
         return seconds
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0;
-        its time is counted in frame 0's ms, so the mean ms/frame includes it and the median does not).
+        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0
+        and `calibrate_gain` when motion_gain="auto"; their time is counted in frame 0's ms, so the mean
+        ms/frame includes it and the median does not).
 
         With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
         frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
@@ -162,6 +236,8 @@ class SfMPoseSource(PoseSource):
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
         train_ms = self.self_train(sequence, progress) * 1e3 if self.self_train_steps > 0 else 0.0
+        if self.auto_gain and n > 1:
+            train_ms += self.calibrate_gain(sequence) * 1e3
         s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
