@@ -1,14 +1,15 @@
-"""Label-free calibration of the pose network's motion magnitude by view synthesis.
+"""Label-free calibration of the pose network's motion size by view synthesis.
 
-A pose network trained by view synthesis tends to get the direction of the motion right
-before its size: on the synthetic scenes a self-trained network's trajectories have the
-right shape (Sim(3)-aligned ATE 2-4 mm) but come out 3-6 % too long or too short, which
-SE(3)-aligned ATE counts in full (docs/sfm.md). The sensor depth makes the size
-observable: one gain g for the whole sequence, scaling every predicted 6-vector, is chosen
-so that the trajectory chained from the scaled steps explains views a few frames apart best
-(the photometric loss the network is trained with, over many pairs, at a finer resolution
-than the network's input). One scalar pooled over a
-sequence is robust where per-pair refinement (adapt.pose.refine) runs off.
+A self-trained pose network's trajectories often have a better shape than size: on held-out
+synthetic scenes they come out 3-8 % too long or too short (two seed-1 scenes: SE(3)-aligned ATE
+1.18 / 2.25 cm, Sim(3)-aligned 0.21 / 1.22), which SE(3)-aligned ATE counts in full. The sensor
+depth makes the size observable: one gain g for the whole sequence, scaling every predicted
+6-vector, is chosen so that the trajectory chained from the scaled steps explains views a few
+frames apart best (the L1 view-synthesis loss, over many pairs, at a finer resolution than the
+network's input). One scalar pooled over a sequence does not run off as per-pair refinement
+(adapt.pose.refine) can. Measured (docs/sfm.md, "Seventh session"): it fixes sizes that were far
+off but pulls right ones down by up to ~11 % (the network's direction errors make a smaller motion
+cheaper), so SfMPoseSource leaves it off by default.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import torch
 
 from adapt.pose.losses import PoseLossConfig, photometric_loss
 from adapt.pose.network import pose_vec_to_mat
+from mvss_geo.geometry import relative_pose, se3_inv
 
 
 @dataclass
@@ -51,7 +53,7 @@ def chain(T_ref_tgt: np.ndarray, keyframes: Sequence[int]) -> np.ndarray:
     poses = np.zeros((n, 4, 4))
     poses[0] = np.eye(4)
     for j in range(1, n):
-        poses[j] = poses[keyframes[j - 1]] @ np.linalg.inv(T_ref_tgt[j - 1])
+        poses[j] = poses[keyframes[j - 1]] @ se3_inv(T_ref_tgt[j - 1])
     return poses
 
 
@@ -93,6 +95,6 @@ def span_loss_of_gain(vec: torch.Tensor, pivot: torch.Tensor | None, rotation: s
         with torch.no_grad():
             steps = pose_vec_to_mat(vec * g, rotation, pivot).double().numpy()
         poses = chain(steps, keyframes)
-        T = np.stack([np.linalg.inv(poses[b]) @ poses[a] for a, b in spans])
+        T = relative_pose(poses[[a for a, _ in spans]], poses[[b for _, b in spans]])  # T_b_a per span
         return mean_pair_loss(torch.tensor(T, dtype=torch.float32), target, ref, depth_t, K, cfg)
     return loss_at
