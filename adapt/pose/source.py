@@ -131,7 +131,12 @@ class SfMPoseSource(PoseSource):
         fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
         return T, fit
 
-    def _network_vectors(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]):
+    def _keyframe_of(self, j: int) -> int:
+        """The frame `track` registers frame j (>= 1) to: the last keyframe (every keyframe_stride-th) before it."""
+        return self.keyframe_stride * ((j - 1) // self.keyframe_stride)
+
+    def _network_vectors(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]
+                         ) -> tuple[torch.Tensor, Optional[torch.Tensor], list]:
         """The network's [B x 6] pose vectors (T_ref_tgt), their pivots (None without the pivot
         parameterisation) and the explainability masks, for (target, reference) pairs."""
         was_training = self.net.training
@@ -156,7 +161,7 @@ class SfMPoseSource(PoseSource):
 
         t0 = time.perf_counter()
         n, s = len(sequence), self.keyframe_stride
-        keyframes = [s * ((j - 1) // s) for j in range(1, n)]
+        keyframes = [self._keyframe_of(j) for j in range(1, n)]
         small = [prepare_frame(sequence[i], self.size) for i in range(n)]
         vecs, pivots = [], []
         for a in range(1, n, self.batch_size):
@@ -238,7 +243,6 @@ class SfMPoseSource(PoseSource):
         train_ms = self.self_train(sequence, progress) * 1e3 if self.self_train_steps > 0 else 0.0
         if self.auto_gain and n > 1:
             train_ms += self.calibrate_gain(sequence) * 1e3
-        s = self.keyframe_stride
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
         poses = np.zeros((n, 4, 4))
@@ -259,7 +263,7 @@ class SfMPoseSource(PoseSource):
         while j0 < n:
             t0 = time.perf_counter()
             js = list(range(j0, min(n, j0 + self.batch_size)))
-            kfs = [s * ((j - 1) // s) for j in js]
+            kfs = [self._keyframe_of(j) for j in js]
             for j in js:
                 prepared[j] = prepare_frame(sequence[j], self.size)
             # forward: target keyframe, reference j -> T_j_kf; backward: target j, reference keyframe
@@ -273,7 +277,7 @@ class SfMPoseSource(PoseSource):
                 valid[j] = rel.valid
                 reasons[j] = rel.reason
                 ms[j] = per_frame
-            keep = s * ((js[-1]) // s)  # the keyframe the next frame needs
+            keep = self._keyframe_of(js[-1] + 1)  # the keyframe the next frame needs
             prepared = {i: f for i, f in prepared.items() if i == keep}
             if bar is not None:
                 bar.update(m)
