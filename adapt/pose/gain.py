@@ -8,8 +8,8 @@ depth makes the size observable: one gain g for the whole sequence, scaling ever
 frames apart best (the L1 view-synthesis loss, over many pairs, at a finer resolution than the
 network's input). One scalar pooled over a sequence does not run off as per-pair refinement
 (adapt.pose.refine) can. Measured (docs/sfm.md, "Seventh session"): it fixes sizes that were far
-off but pulls right ones down by up to ~11 % (the network's direction errors make a smaller motion
-cheaper), so SfMPoseSource leaves it off by default.
+off but pulls right ones down by up to ~11 % (most likely because the network's direction errors
+make a smaller motion cheaper), so SfMPoseSource leaves it off by default.
 """
 from __future__ import annotations
 
