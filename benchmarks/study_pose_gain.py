@@ -22,7 +22,7 @@ from adapt.pose.data import pair_batch, prepare_frame
 from adapt.pose.losses import PoseLossConfig, photometric_loss
 from adapt.pose.source import SfMPoseSource
 from mvss_geo.datasets import open_sequence
-from mvss_geo.geometry import relative_pose
+from mvss_geo.geometry import relative_pose, scale_motion
 
 SCALES = np.array([0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5])
 LOSSES = {
@@ -64,12 +64,8 @@ def loss_scan(seq, size: tuple[int, int], gap: int, every: int) -> list[str]:
     for i in range(0, len(seq) - gap, every):
         batch = pair_batch([(prepare_frame(seq[i], size), prepare_frame(seq[i + gap], size))])
         T = relative_pose(gt[i], gt[i + gap])  # target (i) points into the reference (i + gap) camera
-        rv = Rotation.from_matrix(T[:3, :3]).as_rotvec()
         for j, s in enumerate(SCALES):
-            Ts = np.eye(4)
-            Ts[:3, :3] = Rotation.from_rotvec(s * rv).as_matrix()
-            Ts[:3, 3] = s * T[:3, 3]
-            Tt = torch.tensor(Ts, dtype=torch.float32)[None]
+            Tt = torch.tensor(scale_motion(T, s), dtype=torch.float32)[None]
             for name, cfg in LOSSES.items():
                 totals[name][j] += float(photometric_loss(batch["target"], batch["ref"], batch["depth_t"], batch["K"],
                                                           Tt, None, cfg)[0])

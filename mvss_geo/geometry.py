@@ -35,6 +35,13 @@ def se3_inv(T: np.ndarray) -> np.ndarray:
     return Ti
 
 
+def scale_motion(T: np.ndarray, f: float) -> np.ndarray:
+    """The rigid motion T scaled by f: rotation vector and translation times f (f = 1 / gap: one frame's
+    share of a multi-frame step; f = dt ratio: a constant velocity over another interval)."""
+    T = np.asarray(T, dtype=np.float64)
+    return se3(Rotation.from_rotvec(Rotation.from_matrix(T[:3, :3]).as_rotvec() * f).as_matrix(), T[:3, 3] * f)
+
+
 def relative_pose(T_world_a: np.ndarray, T_world_b: np.ndarray) -> np.ndarray:
     """T_b_a: maps points of camera a into camera b."""
     return se3_inv(T_world_b) @ T_world_a

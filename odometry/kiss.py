@@ -13,7 +13,7 @@ from typing import Optional
 import numpy as np
 
 from mvss_geo.frame import RGBDFrame, RGBDSequence
-from mvss_geo.geometry import se3_inv
+from mvss_geo.geometry import scale_motion, se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.prep import PreparedFrame, prepare
 from odometry.registry import register
@@ -37,16 +37,6 @@ def kiss_config(voxel_size: float = 0.05, max_range: float = 4.0, min_range: flo
     cfg.adaptive_threshold.min_motion_th = min_motion_th
     cfg.registration.max_num_threads = max_num_threads
     return cfg
-
-
-def _fraction(T: np.ndarray, f: float) -> np.ndarray:
-    """A rigid motion scaled by f (rotation vector and translation times f): per-frame share of a multi-frame step."""
-    from scipy.spatial.transform import Rotation
-
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(Rotation.from_matrix(T[:3, :3]).as_rotvec() * f).as_matrix()
-    out[:3, 3] = T[:3, 3] * f
-    return out
 
 
 @register("kiss")
@@ -188,7 +178,7 @@ class KissTracker:
             kiss.last_delta = velocity
         else:
             if gap > 1:
-                kiss.last_delta = _fraction(kiss.last_delta, 1.0 / gap)
+                kiss.last_delta = scale_motion(kiss.last_delta, 1.0 / gap)
             self.last_good = i
             self.good = (cur, pose)
         return pose, reason

@@ -12,11 +12,10 @@ from __future__ import annotations
 from typing import Optional
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from mvss_geo.errors import ConfigError, TrackingError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
-from mvss_geo.geometry import relative_pose, se3, se3_inv
+from mvss_geo.geometry import relative_pose, scale_motion, se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 
 
@@ -70,8 +69,7 @@ class ConstantVelocityPoseSource(PoseSource):
             raise ConfigError("constvel: no velocity yet: call track() on a sequence with ground truth, "
                               "or pass velocity_T")
         s = dt / self.velocity_dt if self.velocity_dt > 0 else 1.0
-        rv = Rotation.from_matrix(self.velocity_T[:3, :3]).as_rotvec() * s
-        return se3(Rotation.from_rotvec(rv).as_matrix(), self.velocity_T[:3, 3] * s)
+        return scale_motion(self.velocity_T, s)
 
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
         return RelativePose(self._step(frame_b.timestamp - frame_a.timestamp), True, float("nan"))
