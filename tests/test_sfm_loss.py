@@ -1,12 +1,13 @@
 """L_pose: the warp with the true pose explains the target, identity warps, masking, and learning."""
 import numpy as np
+import pytest
 import torch
 
 from adapt.pose.data import pair_batch, prepare_frame
-from adapt.pose.losses import PoseLossConfig, photometric_loss, pose_loss
+from adapt.pose.losses import PoseLossConfig, depth_consistency_loss, photometric_loss, pose_loss
 from adapt.pose.network import PoseExpNet, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
-from mvss_geo.geometry import backproject, project, relative_pose
+from mvss_geo.geometry import backproject, project, relative_pose, scale_motion
 from sfm_helpers import plane_sequence
 
 SIZE = (64, 48)
@@ -91,3 +92,35 @@ def test_loss_decreases_over_a_few_steps():
         losses.append(float(out.loss))
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:3])
     assert set(out.stats) >= {"photo", "reg", "valid", "mask"}
+
+
+def _depth_term(b, T, **cfg):
+    return float(depth_consistency_loss(b["depth_t"], b["depth_r"], b["K"], T, PoseLossConfig(**cfg)))
+
+
+def test_depth_consistency_is_zero_at_the_true_pose_and_grows_with_a_wrong_size():
+    """The target's points moved by the true pose land at the reference's own depth; a motion 20 %
+    too long or too short, its inverse or the identity does not."""
+    b, T = _pair()
+    true = _depth_term(b, T, scales=1)
+    assert true < 2e-4
+    for wrong in (scale_motion(T[0].numpy(), 0.8), scale_motion(T[0].numpy(), 1.2), np.linalg.inv(T[0].numpy()),
+                  np.eye(4)):
+        assert _depth_term(b, torch.tensor(wrong, dtype=torch.float32)[None], scales=1) > 5 * true + 1e-3
+    b["depth_r"][:] = 0  # no reference depth: nothing to compare, no loss
+    assert _depth_term(b, T, scales=4) == 0.0
+
+
+def test_pose_loss_with_depth_weight_needs_and_uses_the_reference_depth():
+    torch.manual_seed(0)
+    b, _ = _pair()
+    net = PoseExpNet(output_exp=False)
+    cfg = PoseLossConfig(use_exp=False, depth_weight=10.0)
+    with pytest.raises(ValueError, match="depth_r"):
+        pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg)
+    out = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg, b["depth_r"])
+    plain = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], PoseLossConfig(use_exp=False))
+    assert out.stats["depth"] > 0
+    assert abs(float(out.loss) - float(plain.loss) - 10.0 * out.stats["depth"]) < 1e-5
+    with pytest.raises(ValueError, match="depth_weight"):
+        PoseLossConfig(depth_weight=-1)

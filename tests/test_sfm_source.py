@@ -87,7 +87,7 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
     train_pose([plane_sequence(6, seed=3)], cfg, out=path)
     before = path.read_bytes()
     plain = SfMPoseSource(weights=str(path), keyframe_stride=1, threads=1).track(seq)
-    src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=60, threads=1)
+    src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=120, threads=1)
     first, second = src.track(seq), src.track(seq)
     assert path.read_bytes() == before
     assert first.ms_per_frame[0] > 10 * np.median(first.ms_per_frame)  # the training time is counted
@@ -97,3 +97,31 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
     assert e_self < 0.5 * e_plain, (e_plain, e_self)
     with pytest.raises(ConfigError):
         SfMPoseSource(weights=str(path), self_train_steps=-1)
+
+
+def test_self_training_options_reach_the_training(tmp_path, monkeypatch):
+    """self_train_lr_schedule and self_train_depth_weight are what the self-training uses; bad values are refused."""
+    import adapt.pose.train as train_module
+    from adapt.pose.train import TrainConfig, train_pose
+
+    cfg = TrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, checkpoint_every=0)
+    path = tmp_path / "w.pt"
+    train_pose([plane_sequence(6, seed=3)], cfg, out=path)
+    seen = {}
+    real = train_module.continue_training
+
+    def spy(net, sequences, size, steps, loss, **kw):
+        seen.update(loss=loss, **kw)
+        return real(net, sequences, size, steps, loss, **kw)
+
+    monkeypatch.setattr(train_module, "continue_training", spy)
+    src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=2, threads=1,
+                        self_train_lr_schedule="constant", self_train_depth_weight=5.0)
+    src.track(plane_sequence(6))
+    assert seen["lr_schedule"] == "constant" and seen["loss"].depth_weight == 5.0
+    SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=2, threads=1).track(plane_sequence(6))
+    assert seen["lr_schedule"] == "cosine" and seen["loss"].depth_weight == 0.0  # the defaults
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        SfMPoseSource(weights=str(path), self_train_lr_schedule="step")
+    with pytest.raises(ConfigError, match="depth_weight"):
+        SfMPoseSource(weights=str(path), self_train_depth_weight=-1)

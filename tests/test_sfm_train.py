@@ -75,6 +75,11 @@ def test_cli_trains_and_resumes(tmp_path, monkeypatch, capsys):
     assert main(args + ["--steps", "3", "--resume"]) == 0
     assert load_checkpoint(out)["step"] == 3
     assert "wrote" in capsys.readouterr().out
+    other = tmp_path / "cli_cos.pt"
+    assert main(args[:3] + [str(other)] + args[4:] + ["--steps", "2", "--lr-schedule", "cosine",
+                                                     "--depth-weight", "5"]) == 0
+    saved = load_checkpoint(other)["config"]
+    assert saved["lr_schedule"] == "cosine" and saved["loss"]["depth_weight"] == 5.0
 
 
 def test_pose_curve_cli_writes_png_and_json(tmp_path, monkeypatch):
@@ -91,3 +96,14 @@ def test_pose_curve_cli_writes_png_and_json(tmp_path, monkeypatch):
     assert [p["frames"] for p in res["points"]] == [3, 6] and [p["steps"] for p in res["points"]] == [2, 4]
     assert res["identity_ate_m"] > 0 and all(p["ate_m"] >= 0 for p in res["points"])
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cosine_schedule_decays_to_zero_and_is_used():
+    cfg = _cfg(lr=1e-3, steps=10, lr_schedule="cosine")
+    assert cfg.lr_at(0) == pytest.approx(1e-3) and cfg.lr_at(5) == pytest.approx(5e-4) and cfg.lr_at(10) == 0.0
+    assert _cfg(lr=1e-3).lr_at(7) == 1e-3  # constant: SfMLearner's
+    result = train_pose([plane_sequence(6)], _cfg(lr=1e-3, lr_schedule="cosine"))
+    last_lr = TrainConfig(steps=4, lr=1e-3, lr_schedule="cosine").lr_at(3)  # the 4th (last) step's
+    assert result.optimizer_state["param_groups"][0]["lr"] == pytest.approx(last_lr)
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        _cfg(lr_schedule="step")

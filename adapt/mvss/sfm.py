@@ -87,7 +87,7 @@ class SfMPairPoses(PairPoses):
         from adapt.pose import frame_pair_batch, pose_loss
 
         b = frame_pair_batch([(frame_t, frame_r)], self.source.size)
-        return pose_loss(self.net, b["target"], b["ref"], b["depth_t"], b["K"], self.loss_cfg).loss
+        return pose_loss(self.net, b["target"], b["ref"], b["depth_t"], b["K"], self.loss_cfg, b["depth_r"]).loss
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "pretrained": self._pretrained}

@@ -61,12 +61,13 @@ def pair_batch(pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> dict[str
     """Stack (target, reference) pairs into the tensors `losses.pose_loss` takes.
 
     Returns: {"target": [B x 3 x H x W] float in [0, 1], "ref": the same, "depth_t": [B x 1 x H x W],
-    "K": [B x 3 x 3]} (K of the target; both frames of a pair share the camera).
+    "depth_r": the reference's, "K": [B x 3 x 3]} (K of the target; both frames of a pair share the camera).
     """
     return {
         "target": torch.stack([t.rgb_float() for t, _ in pairs]),
         "ref": torch.stack([r.rgb_float() for _, r in pairs]),
         "depth_t": torch.stack([t.depth for t, _ in pairs]),
+        "depth_r": torch.stack([r.depth for _, r in pairs]),
         "K": torch.stack([t.K for t, _ in pairs]),
     }
 

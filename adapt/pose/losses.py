@@ -14,6 +14,11 @@ pixel count (SfmLearner-Pytorch takes the mean over all pixels, which rewards
 poses that push the view out of the image) is a choice of this implementation.
 Auto-masking (Monodepth2) drops pixels whose unwarped error |I_t - I_r| is
 already below the warped one (static camera, textureless or moving content).
+`depth_weight` > 0 adds SC-SfMLearner's geometric consistency at every scale,
+w * mean_p |z_r(p) - D_r(p')| / (z_r + D_r): the target's points moved by the
+pose must land at the reference's own sensor depth (this needs the reference
+depth too). It constrains the size of the motion, which photometry over
+smooth texture does only weakly.
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from adapt.pose.network import PoseExpNet, pose_vec_to_mat
-from adapt.pose.warp import inverse_warp, scale_K
+from adapt.pose.warp import depth_mismatch, inverse_warp, scale_K
 
 
 @dataclass
@@ -38,6 +43,7 @@ class PoseLossConfig:
         auto_mask: Monodepth2 auto-masking of pixels the identity warp already explains.
         scales: how many of the 4 scales to use (finest first).
         min_depth_valid: fraction of valid depth pixels a downsampled pixel needs to keep a depth.
+        depth_weight: weight of the geometric consistency term (0: the paper, no reference depth used).
     """
 
     photometric: str = "l1"
@@ -46,12 +52,15 @@ class PoseLossConfig:
     auto_mask: bool = False
     scales: int = 4
     min_depth_valid: float = 0.5
+    depth_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.photometric not in ("l1", "ssim"):
             raise ValueError(f"photometric must be 'l1' or 'ssim', got {self.photometric!r}")
         if not 1 <= self.scales <= 4:
             raise ValueError(f"scales must be 1..4, got {self.scales}")
+        if not self.depth_weight >= 0:
+            raise ValueError(f"depth_weight must be >= 0, got {self.depth_weight}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -170,6 +179,43 @@ def photometric_loss(
     return total, stats
 
 
+# Depth differences above this (normalised, ~4 cm at 1 m) are occlusions or depth edges, not pose
+# error: truncated there, so they neither pull nor push (with the plain mean, the occlusions a motion
+# uncovers made shorter motions cheaper on the synthetic scenes).
+DEPTH_ERR_CAP = 0.02
+
+
+def depth_consistency_loss(
+    depth_t: torch.Tensor,
+    depth_r: torch.Tensor,
+    K: torch.Tensor,
+    T_ref_tgt: torch.Tensor,
+    cfg: Optional[PoseLossConfig] = None,
+) -> torch.Tensor:
+    """Sum over scales of the mean normalised depth difference (`warp.depth_mismatch`) truncated at
+    DEPTH_ERR_CAP, unweighted.
+
+    depth_t, depth_r: [B x 1 x H x W] sensor depths of target and reference (0 = invalid);
+    K: [B x 3 x 3] or [3 x 3] at H x W; scales as `photometric_loss` (cfg.scales, cfg.min_depth_valid).
+    """
+    cfg = cfg or PoseLossConfig()
+    b, _, h, w = depth_t.shape
+    if K.dim() == 2:
+        K = K.expand(b, 3, 3)
+    total = depth_t.new_zeros(())
+    for level in range(cfg.scales):
+        size = (h, w) if level == 0 else (-(-h // 2 ** level), -(-w // 2 ** level))
+        if size == (h, w):
+            d_t, d_r, K_l = depth_t, depth_r, K
+        else:
+            d_t = downsample_depth(depth_t, size, cfg.min_depth_valid)
+            d_r = downsample_depth(depth_r, size, cfg.min_depth_valid)
+            K_l = scale_K(K, size[1] / w, size[0] / h)
+        err, ok = depth_mismatch(d_t, d_r, T_ref_tgt, K_l)
+        total = total + (err.clamp(max=DEPTH_ERR_CAP) * ok).sum() / ok.sum().clamp_min(1.0)
+    return total
+
+
 def pose_loss(
     net: PoseExpNet,
     target: torch.Tensor,
@@ -177,6 +223,7 @@ def pose_loss(
     depth_t: torch.Tensor,
     K: torch.Tensor,
     cfg: Optional[PoseLossConfig] = None,
+    depth_r: Optional[torch.Tensor] = None,
 ) -> PoseLossOutput:
     """L_pose (paper eq. 2) of a batch of (target, reference) pairs: runs `net` and the loss.
 
@@ -186,12 +233,15 @@ def pose_loss(
         depth_t: [B x 1 x H x W] (or [B x H x W]) target sensor depth, metres, 0 = invalid.
         K: [B x 3 x 3] or [3 x 3] intrinsics at H x W.
         cfg: PoseLossConfig (None: the paper's loss).
+        depth_r: [B x 1 x H x W] reference sensor depth; needed when cfg.depth_weight > 0.
     Returns:
         PoseLossOutput with `.loss` (add lambda_pose * loss to a joint objective).
     """
     cfg = cfg or PoseLossConfig()
     if depth_t.dim() == 3:
         depth_t = depth_t[:, None]
+    if cfg.depth_weight > 0 and depth_r is None:
+        raise ValueError("pose_loss: depth_weight > 0 needs the reference depth (depth_r)")
     pose, masks = net(target * 2 - 1, ref * 2 - 1)
     vec = pose[:, 0]
     T = net.to_matrix(vec, depth_t)
@@ -199,6 +249,12 @@ def pose_loss(
     photo, stats = photometric_loss(target, ref, depth_t, K, T, use_masks, cfg)
     reg = explainability_loss(masks[: cfg.scales]) if use_masks is not None else photo.new_zeros(())
     loss = photo + cfg.lambda_e * reg
+    if cfg.depth_weight > 0:
+        if depth_r.dim() == 3:
+            depth_r = depth_r[:, None]
+        geo = depth_consistency_loss(depth_t, depth_r, K, T, cfg)
+        loss = loss + cfg.depth_weight * geo
+        stats["depth"] = float(geo.detach())
     stats.update(photo=float(photo.detach()), reg=float(reg.detach()),
                  mask=float(masks[0].detach().mean()) if masks else 1.0)
     return PoseLossOutput(loss=loss, pose_vec=vec, T_ref_tgt=T.detach(), stats=stats)

@@ -48,6 +48,11 @@ class SfMPoseSource(PoseSource):
             from the given weights; `estimate` does not train (it uses the network of the last `track`);
             the weights file is not changed.
         self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
+        self_train_depth_weight: weight of the geometric depth-consistency term in that training
+            (PoseLossConfig.depth_weight; default: the checkpoint's, 0 for the shipped weights).
+        self_train_lr_schedule: "cosine" (the checkpoint's learning rate decayed to 0 over the
+            self-training steps: on twelve held-out synthetic scenes 0.75 cm mean ATE against 0.99 with
+            "constant", docs/sfm.md) or "constant" (the checkpoint's learning rate throughout).
         seed: pair order of the self-training (deterministic for a seed).
         motion_gain: factor on every predicted pose vector (1: the network as it is), or "auto": in
             `track` (after any self-training), the gain with which the chained steps explain views a
@@ -63,7 +68,9 @@ class SfMPoseSource(PoseSource):
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
                  refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None,
-                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0,
+                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None,
+                 self_train_depth_weight: Optional[float] = None, self_train_lr_schedule: str = "cosine",
+                 seed: int = 0,
                  motion_gain: float | str = 1.0, gain_pairs: int = 64, gain_size: Optional[Sequence[int]] = None) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
@@ -90,6 +97,13 @@ class SfMPoseSource(PoseSource):
             raise ConfigError(f"sfm pose source: self_train_steps must be >= 0, got {self_train_steps}")
         self.self_train_steps = int(self_train_steps)
         self.self_train_max_gap = self_train_max_gap
+        if self_train_depth_weight is not None and not float(self_train_depth_weight) >= 0:
+            raise ConfigError(f"sfm pose source: self_train_depth_weight must be >= 0, got {self_train_depth_weight}")
+        if self_train_lr_schedule not in ("constant", "cosine"):
+            raise ConfigError("sfm pose source: self_train_lr_schedule must be 'constant' or 'cosine', "
+                              f"got {self_train_lr_schedule!r}")
+        self.self_train_lr_schedule = self_train_lr_schedule
+        self.self_train_depth_weight = None if self_train_depth_weight is None else float(self_train_depth_weight)
         self.seed = int(seed)
         self.auto_gain = motion_gain == "auto"
         try:
@@ -215,16 +229,20 @@ class SfMPoseSource(PoseSource):
         saved = self._train_config
         t0 = time.perf_counter()
         result = continue_training(self.net, [sequence], self.size, self.self_train_steps,
-                                   checkpoint_loss_config(saved.get("loss"), self.net),
+                                   checkpoint_loss_config(saved.get("loss"), self.net, **self._self_train_loss_override()),
                                    lr=float(saved.get("lr", 2e-4)), seed=self.seed,
                                    batch_size=int(saved.get("batch_size", 4)), min_gap=int(saved.get("min_gap", 1)),
                                    max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)),
-                                   weights=self._given_weights, progress=progress)
+                                   weights=self._given_weights, progress=progress,
+                                   lr_schedule=self.self_train_lr_schedule)
         self.net = result.net
         seconds = time.perf_counter() - t0
         log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", result.step,
                  sequence.name or "the sequence", seconds, result.history[-1]["loss"] if result.history else float("nan"))
         return seconds
+
+    def _self_train_loss_override(self) -> dict:
+        return {} if self.self_train_depth_weight is None else {"depth_weight": self.self_train_depth_weight}
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0

@@ -7,6 +7,7 @@ order of epoch e is a permutation drawn from numpy's generator seeded by
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ log = logging.getLogger(__name__)
 
 #: options that must match between a checkpoint and a resumed run
 _RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss",
-                "pivot", "symmetric")
+                "pivot", "symmetric", "lr_schedule")
 
 
 @dataclass
@@ -38,6 +39,8 @@ class TrainConfig:
         steps: total optimiser steps (a resumed run continues up to this number).
         batch_size: (target, reference) pairs per step.
         lr: Adam learning rate (SfMLearner: 2e-4; the paper's joint adaptation: 1e-5).
+        lr_schedule: "constant" (SfMLearner) or "cosine" (from lr down to 0 at `steps`, so the last
+            weights are a settled point rather than one noisy iterate).
         min_gap, max_gap: frame gaps of the pairs, both orders (target before and after the reference).
         seed: initialisation and pair order.
         rotation: "euler" (published code) or "axisangle".
@@ -54,6 +57,7 @@ class TrainConfig:
     steps: int = 2000
     batch_size: int = 4
     lr: float = 2e-4
+    lr_schedule: str = "constant"
     min_gap: int = 1
     max_gap: int = 10
     seed: int = 0
@@ -64,6 +68,16 @@ class TrainConfig:
     loss: PoseLossConfig = field(default_factory=PoseLossConfig)
     checkpoint_every: int = 250
     max_frames: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+
+    def lr_at(self, step: int) -> float:
+        """Learning rate of optimiser step `step` (0-based; stateless, so a resumed run continues the schedule)."""
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, self.steps) / max(self.steps, 1)))
+        return self.lr
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -168,7 +182,9 @@ def train_pose(
     while step < cfg.steps:
         t0 = time.perf_counter()
         b = cache.batch(_batch_items(pairs, step, cfg.batch_size, cfg.seed))
-        outp = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg.loss)
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr_at(step)
+        outp = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg.loss, b["depth_r"])
         opt.zero_grad(set_to_none=True)
         outp.loss.backward()
         opt.step()
@@ -203,11 +219,13 @@ def checkpoint_loss_config(saved_loss: Optional[dict], net: PoseExpNet, **overri
 
 def continue_training(net: PoseExpNet, sequences: Sequence[RGBDSequence], size: tuple[int, int], steps: int,
                       loss: PoseLossConfig, lr: float = 2e-4, seed: int = 0, batch_size: int = 4, min_gap: int = 1,
-                      max_gap: int = 10, weights: Optional[dict] = None, progress: bool = False) -> TrainResult:
+                      max_gap: int = 10, weights: Optional[dict] = None, progress: bool = False,
+                      lr_schedule: str = "constant") -> TrainResult:
     """Train `net`'s architecture `steps` steps from its weights (or `weights`, a state dict) with a
     fresh optimiser and no checkpoint file: the pretraining of `mvss adapt --pose sfm` and the
     self-training of the `sfm` pose source."""
-    cfg = TrainConfig(size=tuple(size), steps=steps, batch_size=batch_size, lr=lr, min_gap=min_gap, max_gap=max_gap,
+    cfg = TrainConfig(size=tuple(size), steps=steps, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
+                      min_gap=min_gap, max_gap=max_gap,
                       seed=seed, rotation=net.rotation, pivot=net.pivot, symmetric=net.symmetric,
                       output_exp=net.output_exp, loss=loss, checkpoint_every=0)
     init = {"model": weights if weights is not None else net.state_dict(), "optimizer": None, "step": 0}

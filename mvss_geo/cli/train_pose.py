@@ -15,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="320x240", help="network input WIDTHxHEIGHT")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                   help="constant: SfMLearner's; cosine: decayed to 0 at the last step")
     p.add_argument("--min-gap", type=int, default=1)
     p.add_argument("--max-gap", type=int, default=10, help="largest frame gap of a training pair")
     p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each sequence")
@@ -22,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--auto-mask", action="store_true", help="Monodepth2 auto-masking of static pixels")
     p.add_argument("--no-exp", action="store_true", help="no explainability mask (plain photometric loss)")
     p.add_argument("--lambda-e", type=float, default=0.2)
+    p.add_argument("--depth-weight", type=float, default=0.0,
+                   help="weight of the geometric depth-consistency term (SC-SfMLearner; 0: the paper's loss)")
     p.add_argument("--rotation", choices=("euler", "axisangle"), default="euler")
     add_pose_model_arguments(p)
     p.add_argument("--seed", type=int, default=0)
@@ -60,8 +64,9 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     seqs = open_pose_sequences(args.sequences, args.max_frames)
     loss = PoseLossConfig(photometric=args.photometric, lambda_e=args.lambda_e, use_exp=not args.no_exp,
-                          auto_mask=args.auto_mask)
-    cfg = TrainConfig(size=parse_size(args.size), batch_size=args.batch_size, lr=args.lr, min_gap=args.min_gap,
+                          auto_mask=args.auto_mask, depth_weight=args.depth_weight)
+    cfg = TrainConfig(size=parse_size(args.size), batch_size=args.batch_size, lr=args.lr,
+                      lr_schedule=args.lr_schedule, min_gap=args.min_gap,
                       max_gap=args.max_gap, seed=args.seed, rotation=args.rotation, output_exp=not args.no_exp,
                       loss=loss, checkpoint_every=args.checkpoint_every, max_frames=args.max_frames,
                       pivot=args.pivot, symmetric=args.symmetric)
