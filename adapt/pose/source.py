@@ -51,8 +51,9 @@ class SfMPoseSource(PoseSource):
         self_train_depth_weight: weight of the geometric depth-consistency term in that training
             (PoseLossConfig.depth_weight; default: the checkpoint's, 0 for the shipped weights).
         self_train_lr_schedule: "cosine" (the checkpoint's learning rate decayed to 0 over the
-            self-training steps: on twelve held-out synthetic scenes 0.75 cm mean ATE against 0.99 with
-            "constant", docs/sfm.md) or "constant" (the checkpoint's learning rate throughout).
+            self-training steps: on twelve held-out synthetic scenes no scene worse than constant
+            velocity in two seeds, mean ATE 0.75 / 0.95 cm against 0.99 with "constant" and two
+            losses; docs/sfm.md) or "constant" (the checkpoint's learning rate throughout).
         seed: pair order of the self-training (deterministic for a seed).
         motion_gain: factor on every predicted pose vector (1: the network as it is), or "auto": in
             `track` (after any self-training), the gain with which the chained steps explain views a
