@@ -9,7 +9,9 @@ constant velocity. Writes OUT/results.json (atomically) and OUT/table.md.
     OMP_NUM_THREADS=1 python benchmarks/bench_sfm_heldout.py --seeds 0,1,2 --out runs/bench_sfm_heldout
     # backends: --backends "sfm(weights=W;threads=1;keyframe_stride=1;self_train_steps=400),constvel,identity"
 
-Each self-trained `sfm` backend trains for minutes per scene (400 steps: ~1.5-3 min on one core).
+Each self-trained `sfm` backend trains for minutes per scene (800 steps: ~3 min on one core; the
+default specs are the recommended 800 cosine-decayed steps and the seventh session's 400 constant-rate
+ones, docs/sfm.md "Eighth session").
 """
 from __future__ import annotations
 
@@ -20,8 +22,9 @@ from typing import Optional, Sequence
 import numpy as np
 
 DEFAULT_WEIGHTS = "adapt/weights/pose_synth_target.pt"
-DEFAULT_BACKENDS = (f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=400),"
-                    f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=400;motion_gain=auto),"
+DEFAULT_BACKENDS = (f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=800),"
+                    f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=400;"
+                    "self_train_lr_schedule=constant),"
                     "constvel,identity")
 
 
