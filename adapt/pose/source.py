@@ -22,6 +22,7 @@ from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
 from adapt.pose.losses import PoseLossConfig
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
+from adapt.pose.train import LR_SCHEDULES
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +101,8 @@ class SfMPoseSource(PoseSource):
         self.self_train_max_gap = self_train_max_gap
         if self_train_depth_weight is not None and not float(self_train_depth_weight) >= 0:
             raise ConfigError(f"sfm pose source: self_train_depth_weight must be >= 0, got {self_train_depth_weight}")
-        if self_train_lr_schedule not in ("constant", "cosine"):
-            raise ConfigError("sfm pose source: self_train_lr_schedule must be 'constant' or 'cosine', "
+        if self_train_lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"sfm pose source: self_train_lr_schedule must be one of {LR_SCHEDULES}, "
                               f"got {self_train_lr_schedule!r}")
         self.self_train_lr_schedule = self_train_lr_schedule
         self.self_train_depth_weight = None if self_train_depth_weight is None else float(self_train_depth_weight)

@@ -25,6 +25,9 @@ from adapt.pose.network import PoseExpNet
 
 log = logging.getLogger(__name__)
 
+#: learning-rate schedules of TrainConfig.lr_schedule
+LR_SCHEDULES = ("constant", "cosine")
+
 #: options that must match between a checkpoint and a resumed run
 _RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss",
                 "pivot", "symmetric", "lr_schedule")
@@ -70,8 +73,8 @@ class TrainConfig:
     max_frames: Optional[int] = None
 
     def __post_init__(self) -> None:
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ConfigError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
 
     def lr_at(self, step: int) -> float:
         """Learning rate of optimiser step `step` (0-based; stateless, so a resumed run continues the schedule)."""
