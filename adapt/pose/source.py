@@ -27,6 +27,20 @@ from adapt.pose.train import LR_SCHEDULES
 log = logging.getLogger(__name__)
 
 
+def _size_option(value, name: str) -> Optional[tuple[int, int]]:
+    """A (width, height) option given as a pair or as "WxH" / "W,H" text; None when not given."""
+    if not value:
+        return None
+    try:
+        parts = value.lower().replace("x", ",").split(",") if isinstance(value, str) else value
+        size = tuple(int(v) for v in parts)
+    except (TypeError, ValueError):
+        size = ()
+    if len(size) != 2:
+        raise ConfigError(f"sfm pose source: {name} must be (width, height) or 'WxH', got {value!r}")
+    return size
+
+
 class SfMPoseSource(PoseSource):
     """Relative poses from PoseExpNet, checked forward-backward.
 
@@ -79,11 +93,7 @@ class SfMPoseSource(PoseSource):
         config: dict = {}
         if weights is not None:
             net, config = load_network(Path(weights))
-        if isinstance(size, str):
-            size = [int(s) for s in size.lower().replace("x", ",").split(",")]
-        self.size = tuple(int(s) for s in (size or config.get("size") or DEFAULT_SIZE))
-        if len(self.size) != 2:
-            raise ConfigError(f"sfm pose source: size must be (width, height), got {size!r}")
+        self.size = _size_option(size, "size") or _size_option(config.get("size") or DEFAULT_SIZE, "size")
         self.net = net
         self.max_translation_m = float(max_translation_m)
         self.max_rotation_rad = float(max_rotation_rad)
@@ -117,9 +127,7 @@ class SfMPoseSource(PoseSource):
         if int(gain_pairs) < 1:
             raise ConfigError(f"sfm pose source: gain_pairs must be >= 1, got {gain_pairs}")
         self.gain_pairs = int(gain_pairs)
-        if isinstance(gain_size, str):
-            gain_size = [int(v) for v in gain_size.lower().replace("x", ",").split(",")]
-        self.gain_size = tuple(int(v) for v in gain_size) if gain_size else None
+        self.gain_size = _size_option(gain_size, "gain_size")
         self._train_config = config
         # each track() self-trains from these weights, so its result depends on its sequence alone
         self._given_weights = ({k: v.detach().clone() for k, v in net.state_dict().items()}
