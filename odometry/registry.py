@@ -21,6 +21,7 @@ _BUILTIN_MODULES = {
     "kiss": "odometry.kiss",
     "model": "odometry.model",
     "posegraph": "odometry.posegraph",
+    "fusion": "odometry.fusion",
 }
 _REGISTRY: dict[str, Callable[..., PoseSource]] = {}
 

@@ -184,3 +184,36 @@ def test_trajectory_file_errors(tmp_path):
         ate(np.tile(np.eye(4), (4, 1, 1)), np.tile(np.eye(4), (4, 1, 1)), align="sim2")
     with pytest.raises(TrajectoryError, match="delta"):
         rpe(np.tile(np.eye(4), (4, 1, 1)), np.tile(np.eye(4), (4, 1, 1)), delta=0)
+
+
+def _turning_path(n: int = 50, turn: float = 1.0, move: float = 1.0, yaw_only: float = 1.0) -> np.ndarray:
+    """Poses along a curve; `turn` scales pitch and yaw (not roll), `move` the steps' translations."""
+    T, out = np.eye(4), [np.eye(4)]
+    for i in range(1, n):
+        step = se3(Rotation.from_rotvec([0.004 * turn, 0.01 * turn * yaw_only, 0.003]).as_matrix(),
+                   move * np.array([0.01, 0.002, 0.004 + 0.001 * np.sin(i)]))
+        T = T @ step
+        out.append(T)
+    return np.stack(out)
+
+
+def test_motion_ratios_measure_turning_and_moving_separately():
+    from mvss_geo.metrics import motion_ratios
+
+    ref = _turning_path()
+    same = motion_ratios(ref, ref, delta=10)
+    assert same.rotation == pytest.approx(1.0) and same.translation == pytest.approx(1.0)
+    assert np.allclose(same.rotation_axes, 1.0)
+    # turning 10 % less in pitch and yaw (a colour focal length 0.9x the assumed one), moving as far
+    short = motion_ratios(ref, _turning_path(turn=0.9), delta=10)
+    assert 0.88 < short.rotation < 0.93 and short.translation == pytest.approx(1.0, abs=0.02)
+    assert short.rotation_axes[0] == pytest.approx(0.9, abs=0.03) and short.rotation_axes[1] == pytest.approx(0.9, abs=0.03)
+    assert short.rotation_axes[2] == pytest.approx(1.0, abs=0.05)  # roll is not scaled
+    far = motion_ratios(ref, _turning_path(move=1.1), delta=10)
+    assert far.rotation == pytest.approx(1.0) and far.translation == pytest.approx(1.1, abs=0.01)
+    # a rigid change of the world frame changes nothing
+    G = se3(Rotation.from_rotvec([0.3, -0.2, 1.0]).as_matrix(), np.array([1.0, 2.0, 3.0]))
+    moved = motion_ratios(ref, G @ _turning_path(turn=0.9), delta=10)
+    assert moved.rotation == pytest.approx(short.rotation)
+    with pytest.raises(TrajectoryError, match="delta"):
+        motion_ratios(ref, ref, delta=len(ref))

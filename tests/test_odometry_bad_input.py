@@ -35,6 +35,7 @@ def bad_sequence(shared_data):
     ("kiss", {"voxel_size": 0.03}),
     ("model", {}),
     ("icp", {"downsample": 1, "local_model": True}),
+    ("fusion", {"sources": [["rgbd", {}, 1.0], ["kiss", {"voxel_size": 0.03}, 1.5]]}),
 ])
 def test_bad_frames_flagged_and_recovered(bad_sequence, name, options, tmp_path):
     traj = create(name, **options).track(bad_sequence)

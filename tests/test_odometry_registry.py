@@ -11,7 +11,7 @@ from mvss_geo.errors import ConfigError
 from odometry.base import RelativePose, check_forward_backward
 from odometry.registry import available, create
 
-BUILTIN = ["icp", "kiss", "model", "posegraph", "rgbd"]
+BUILTIN = ["fusion", "icp", "kiss", "model", "posegraph", "rgbd"]
 
 
 def test_available_lists_builtin_backends():
@@ -44,7 +44,7 @@ def test_create_unknown_and_bad_options():
 
 def test_odometry_never_imports_torch():
     code = ("import sys, odometry.registry as r\n"
-            "for n in ['rgbd','icp','kiss','model','posegraph']: r.create(n)\n"
+            "for n in ['rgbd','icp','kiss','model','posegraph','fusion']: r.create(n)\n"
             "import odometry.pipeline, odometry.cli.run, odometry.cli.compare\n"
             "bad = [m for m in sys.modules if m == 'torch' or m.startswith('adapt')]\n"
             "assert not bad, bad\n")

@@ -5,7 +5,8 @@
     segmentation_prf(gt_labels, pred_labels).overlap_f          # fraction, as UCN multilabel_metrics
 """
 from mvss_geo.metrics.segmentation import SegmentationScores, mean_scores, segmentation_prf
-from mvss_geo.metrics.trajectory import ATEResult, RPEResult, Stats, align_trajectory, associate, ate, rpe, umeyama
+from mvss_geo.metrics.trajectory import (ATEResult, MotionRatios, RPEResult, Stats, align_trajectory, associate, ate,
+                                         motion_ratios, rpe, umeyama)
 
-__all__ = ["ate", "rpe", "associate", "umeyama", "align_trajectory", "ATEResult", "RPEResult", "Stats",
+__all__ = ["ate", "rpe", "motion_ratios", "MotionRatios", "associate", "umeyama", "align_trajectory", "ATEResult", "RPEResult", "Stats",
            "segmentation_prf", "mean_scores", "SegmentationScores"]

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Union
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mvss_geo.errors import TrajectoryError
 from mvss_geo.geometry import rotation_angle, se3_inv
@@ -270,3 +271,44 @@ def rpe(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 1, align: str = "
     E = se3_inv(Q) @ P
     return RPEResult(trans=Stats.of(np.linalg.norm(E[:, :3, 3], axis=1)),
                      rot_deg=Stats.of(np.degrees(rotation_angle(E))), delta=delta, pairs=pairs)
+
+
+@dataclass
+class MotionRatios:
+    """How far an estimate turns and moves against the reference over `delta`-frame windows.
+
+    Attributes:
+        rotation: sum of the estimate's rotation angles / sum of the reference's (1 = turns as much).
+        translation: the same for the translation lengths.
+        rotation_axes: least-squares factor of the estimate's rotation vector on the reference's, per
+            camera axis (x, y, z): a focal-length error scales x and y (pitch, yaw) but not z (roll).
+        delta: window length in frames.
+    """
+
+    rotation: float
+    translation: float
+    rotation_axes: tuple[float, float, float]
+    delta: int
+
+
+def motion_ratios(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 20, max_diff: float = 0.01) -> MotionRatios:
+    """Relative motion size of `est` against `ref` over overlapping `delta`-frame windows: a
+    systematic under- or over-estimate of turning or moving shows here when ATE only says "off"."""
+    if delta < 1:
+        raise TrajectoryError(f"motion ratios need delta >= 1 frame, got {delta}")
+    _, A, B = associated_poses(ref, est, max_diff)
+    if len(A) <= delta:
+        raise TrajectoryError(f"motion ratios with delta {delta} need more than {delta} associated poses, got {len(A)}")
+    Q = se3_inv(A[:-delta]) @ A[delta:]
+    P = se3_inv(B[:-delta]) @ B[delta:]
+
+    def rotvec(T: np.ndarray) -> np.ndarray:
+        U, _, Vt = np.linalg.svd(T[:, :3, :3])  # reference poses are stored with few digits
+        return Rotation.from_matrix(U @ Vt).as_rotvec()
+
+    rq, rp = rotvec(Q), rotvec(P)
+    axes = tuple(float((rp[:, k] * rq[:, k]).sum() / max((rq[:, k] ** 2).sum(), 1e-18)) for k in range(3))
+    return MotionRatios(
+        rotation=float(np.linalg.norm(rp, axis=1).sum() / max(np.linalg.norm(rq, axis=1).sum(), 1e-18)),
+        translation=float(np.linalg.norm(P[:, :3, 3], axis=1).sum() / max(np.linalg.norm(Q[:, :3, 3], axis=1).sum(), 1e-18)),
+        rotation_axes=axes, delta=delta)
