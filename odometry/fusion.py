@@ -9,7 +9,7 @@ a weighted average of their frame-to-frame motions; longer edges of the same
 trajectories add nothing (measured: docs/odometry.md).
 
 Why: sources that fail differently average out. On the 7-Scenes kitchen the
-photometric graph (`posegraph` with Intensity edges) turns 7-11 % less than the
+photometric graph (`posegraph` with Intensity edges) turns 9-13 % less than the
 reference while the depth-only frame-to-model tracker (`model`) turns with it but
 slides sideways over a few hundred frames; fused, each holds what the other lets go
 (docs/odometry.md, "Ninth session"). The cost is the sum of the sources' costs.
