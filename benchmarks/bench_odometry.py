@@ -57,10 +57,14 @@ BACKENDS = {
     "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
     # Intensity registrations for consecutive and keyframe edges: depth warps the image, no depth residual
     "posegraph-intensity": ("posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2, "method": "Intensity"}}),
-    # late fusion (odometry/fusion.py): the Intensity graph + frame-to-model at 1.5x the sigmas (its defaults)
+    # late fusion (odometry/fusion.py): the Intensity graph + frame-to-model at 320x240, 1.5x the sigmas (its defaults)
     "fusion": ("fusion", {}),
-    # the same with the default (Hybrid) graph as the photometric source
-    "fusion-hybrid": ("fusion", {"sources": [["posegraph", {}, 1.0], ["model", {}, 1.5]]}),
+    # the same with frame-to-model at 640x480
+    "fusion-model640": ("fusion", {"sources": [["posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2,
+                                                                                      "method": "Intensity"}}, 1.0],
+                                                ["model", {}, 1.5]]}),
+    # the default (Hybrid) graph as the photometric source
+    "fusion-hybrid": ("fusion", {"sources": [["posegraph", {}, 1.0], ["model", {"downsample": 2}, 1.5]]}),
     "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": {"downsample": 2, "source_stride": 2,
                                                                                        "method": "Intensity"}}),
     "posegraph-kf4": ("posegraph", {"keyframe_every": 4}),
