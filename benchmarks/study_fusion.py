@@ -14,6 +14,7 @@ Sequences as in bench_odometry.py. Open3D runs single-threaded (reproducible).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -29,6 +30,9 @@ def main(argv=None) -> int:
     p.add_argument("--sequences", default="kitchen")
     p.add_argument("--scales", default="1,1.5,2", help="sigma scales of the second source to fuse with")
     p.add_argument("--delta", type=int, default=20, help="window of the motion ratios (frames)")
+    p.add_argument("--sources", default=None,
+                   help='JSON list of [backend, options, scale] (default: the fusion backend\'s), e.g. '
+                        '\'[["posegraph", {}, 1], ["model", {}, 1.5]]\'; the scan replaces the second scale')
     p.add_argument("--synth-dir", type=Path, default=bench.ROOT / "runs" / "odometry" / "synth_target")
     p.add_argument("--out", type=Path, default=None, help="JSON with every number printed")
     args = p.parse_args(argv)
@@ -39,7 +43,7 @@ def main(argv=None) -> int:
     from odometry.fusion import FusedTracking
 
     PoseSource.open3d_threads = 1
-    fusion = FusedTracking()
+    fusion = FusedTracking(**({"sources": json.loads(args.sources)} if args.sources else {}))
     scales = [float(s) for s in args.scales.split(",")]
     rows = []
     for name in args.sequences.split(","):
