@@ -55,6 +55,10 @@ class FusedTracking(PoseSource):
 
     def __init__(self, sources: Sequence = DEFAULT_SOURCES, sigma_t_m: float = 0.003, sigma_r_rad: float = 0.002,
                  huber_k: float = 3.0, max_bridge: int = 3):
+        if not (sigma_t_m > 0 and sigma_r_rad > 0):
+            raise ConfigError(f"fusion: sigmas must be > 0, got {sigma_t_m}, {sigma_r_rad}")
+        if max_bridge < 1:
+            raise ConfigError(f"fusion: max_bridge must be >= 1, got {max_bridge}")
         parsed = []
         for spec in sources:
             if not isinstance(spec, (list, tuple)) or len(spec) != 3:
@@ -65,16 +69,12 @@ class FusedTracking(PoseSource):
             if not float(scale) > 0:
                 raise ConfigError(f"fusion: sigma scale of {name!r} must be > 0, got {scale!r}")
             parsed.append((create(str(name), **dict(options or {})), float(scale)))
-        if len(parsed) < 1:
+        if not parsed:
             raise ConfigError("fusion: give at least one source")
-        if not (sigma_t_m > 0 and sigma_r_rad > 0):
-            raise ConfigError(f"fusion: sigmas must be > 0, got {sigma_t_m}, {sigma_r_rad}")
         self.sources = parsed
         self.sigma_t_m = float(sigma_t_m)
         self.sigma_r_rad = float(sigma_r_rad)
         self.huber_k = float(huber_k)
-        if max_bridge < 1:
-            raise ConfigError(f"fusion: max_bridge must be >= 1, got {max_bridge}")
         self.max_bridge = int(max_bridge)
 
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
@@ -83,7 +83,7 @@ class FusedTracking(PoseSource):
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         trajectories = [src.track(sequence, progress) for src, _ in self.sources]
         t0 = time.perf_counter()
-        T, linked = self.fuse([tr.T_world_cam for tr in trajectories], [tr.valid for tr in trajectories],
+        T, spanned = self.fuse([tr.T_world_cam for tr in trajectories], [tr.valid for tr in trajectories],
                               [scale for _, scale in self.sources])
         first = trajectories[0]
         measured = np.logical_or.reduce([tr.valid for tr in trajectories])
@@ -91,7 +91,7 @@ class FusedTracking(PoseSource):
         for i in range(len(T)):
             if not measured[i]:
                 reasons.append("; ".join(f"{src.name}: {tr.reasons[i]}" for (src, _), tr in zip(self.sources, trajectories)))
-            elif i and not linked[i - 1]:
+            elif i and not spanned[i - 1]:
                 reasons.append("no source links this frame to the previous ones (all lost in between)")
             else:
                 reasons.append("")

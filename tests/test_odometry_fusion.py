@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 
 def _arc(n: int = 60) -> np.ndarray:
-    """A smooth camera path: 2 m arc, turning ~0.5 deg and moving ~1 cm per frame."""
+    """A smooth camera path (0.6 m over 60 frames), turning ~0.5 deg and moving ~1 cm per frame."""
     T = np.tile(np.eye(4), (n, 1, 1))
     for i in range(n):
         T[i, :3, :3] = Rotation.from_rotvec([0.002 * i, 0.009 * i, 0.0]).as_matrix()
@@ -61,8 +61,8 @@ def test_fused_steps_average_out_independent_errors():
     a, b = _noisy(truth, 1), _noisy(truth, 2)
     ok = np.ones(len(truth), bool)
     fz = _fuser()
-    fused, linked = fz.fuse([a, b], [ok, ok], [1.0, 1.0])
-    assert linked.all()
+    fused, spanned = fz.fuse([a, b], [ok, ok], [1.0, 1.0])
+    assert spanned.all()
     err = {k: ate(truth, T, align="se3").rmse for k, T in (("a", a), ("b", b), ("fused", fused))}
     assert err["fused"] < 0.85 * min(err["a"], err["b"]), err
     # the scale weighs a source: far above 1 it hardly counts, far below it dominates
