@@ -33,6 +33,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MVSS_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
+#: the Intensity-only front end of `posegraph-intensity` (and of fusion's default first source)
+INTENSITY_FRONTEND = {"downsample": 2, "source_stride": 2, "method": "Intensity"}
+
 #: label -> (backend, options)
 BACKENDS = {
     # plain Open3D: its own rgbd_odometry_multi_scale (nearest-pixel target lookup), default criteria
@@ -56,17 +59,14 @@ BACKENDS = {
     "posegraph-loop": ("posegraph", {"loop_closure": True}),
     "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
     # Intensity registrations for consecutive and keyframe edges: depth warps the image, no depth residual
-    "posegraph-intensity": ("posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2, "method": "Intensity"}}),
+    "posegraph-intensity": ("posegraph", {"frontend_options": INTENSITY_FRONTEND}),
     # late fusion (odometry/fusion.py): the Intensity graph + frame-to-model at 320x240, 1.5x the sigmas (its defaults)
     "fusion": ("fusion", {}),
     # the same with frame-to-model at 640x480
-    "fusion-model640": ("fusion", {"sources": [["posegraph", {"frontend_options": {"downsample": 2, "source_stride": 2,
-                                                                                      "method": "Intensity"}}, 1.0],
-                                                ["model", {}, 1.5]]}),
+    "fusion-model640": ("fusion", {"sources": [["posegraph", {"frontend_options": INTENSITY_FRONTEND}, 1.0], ["model", {}, 1.5]]}),
     # the default (Hybrid) graph as the photometric source
     "fusion-hybrid": ("fusion", {"sources": [["posegraph", {}, 1.0], ["model", {"downsample": 2}, 1.5]]}),
-    "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": {"downsample": 2, "source_stride": 2,
-                                                                                       "method": "Intensity"}}),
+    "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": INTENSITY_FRONTEND}),
     "posegraph-kf4": ("posegraph", {"keyframe_every": 4}),
     "posegraph-kf5": ("posegraph", {"keyframe_every": 5}),
     # faster keyframe edges (5 iterations per level, x2 target): ~24 instead of ~20 fps

@@ -24,7 +24,7 @@ import numpy as np
 
 from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
-from mvss_geo.geometry import se3_inv
+from mvss_geo.geometry import relative_pose
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.registry import create, register
 from odometry.tracking import orthonormalize
@@ -129,7 +129,7 @@ class FusedTracking(PoseSource):
                 # across flagged frames (a repeated or empty frame) the step is trusted less: gap x the sigmas
                 noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.huber_k),
                                                        gtsam.noiseModel.Diagonal.Sigmas((j - i) * sigmas))
-                graph.add(gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(orthonormalize(se3_inv(P[i]) @ P[j])), noise))
+                graph.add(gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(orthonormalize(relative_pose(P[j], P[i]))), noise))
                 spanned[i:j] = True
         # frames no source measured, and gaps no source bridges: the first source's own steps,
         # weakly, so that every frame is placed and the graph stays connected
@@ -138,7 +138,7 @@ class FusedTracking(PoseSource):
         needs_weak[~covered[:-1]] = True
         needs_weak[~covered[1:]] = True
         for i in np.flatnonzero(needs_weak):
-            T_i_j = orthonormalize(se3_inv(poses[0][i]) @ poses[0][i + 1])
+            T_i_j = orthonormalize(relative_pose(poses[0][i + 1], poses[0][i]))
             graph.add(gtsam.BetweenFactorPose3(X(i), X(i + 1), gtsam.Pose3(T_i_j), weak))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(100)

@@ -107,6 +107,11 @@ def photometric_error(a: torch.Tensor, b: torch.Tensor, kind: str = "l1") -> tor
     return 0.85 * ((1 - ssim(a, b)) / 2).mean(1, keepdim=True) + 0.15 * l1
 
 
+def level_size(h: int, w: int, level: int) -> tuple[int, int]:
+    """(height, width) of scale `level` of an H x W image: halved per level, rounded up like the network's."""
+    return (h, w) if level == 0 else (-(-h // 2 ** level), -(-w // 2 ** level))
+
+
 def downsample_depth(depth: torch.Tensor, size: tuple[int, int], min_valid: float = 0.5) -> torch.Tensor:
     """Area-downsample [B x 1 x H x W] depth, averaging valid (> 0) pixels only; 0 where too few are valid."""
     if tuple(depth.shape[-2:]) == tuple(size):
@@ -159,7 +164,7 @@ def photometric_loss(
             size = tuple(mask.shape[-2:])
         else:
             mask = None
-            size = (h, w) if level == 0 else (-(-h // 2 ** level), -(-w // 2 ** level))
+            size = level_size(h, w, level)
         if size == (h, w):
             tgt_l, ref_l, d_l, K_l = target, ref, depth_t, K
         else:
@@ -205,13 +210,10 @@ def depth_consistency_loss(
         K = K.expand(b, 3, 3)
     total = depth_t.new_zeros(())
     for level in range(cfg.scales):
-        size = (h, w) if level == 0 else (-(-h // 2 ** level), -(-w // 2 ** level))
-        if size == (h, w):
-            d_t, d_r, K_l = depth_t, depth_r, K
-        else:
-            d_t = downsample_depth(depth_t, size, cfg.min_depth_valid)
-            d_r = downsample_depth(depth_r, size, cfg.min_depth_valid)
-            K_l = scale_K(K, size[1] / w, size[0] / h)
+        size = level_size(h, w, level)
+        d_t = downsample_depth(depth_t, size, cfg.min_depth_valid)  # unchanged at full size
+        d_r = downsample_depth(depth_r, size, cfg.min_depth_valid)
+        K_l = K if size == (h, w) else scale_K(K, size[1] / w, size[0] / h)
         err, ok = depth_mismatch(d_t, d_r, T_ref_tgt, K_l)
         total = total + (err.clamp(max=DEPTH_ERR_CAP) * ok).sum() / ok.sum().clamp_min(1.0)
     return total
