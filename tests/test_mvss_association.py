@@ -150,27 +150,20 @@ def test_sequence_consistency_of_ground_truth_labels_is_high_and_drops_with_a_wr
     assert drifting.score < oracle.score
 
 
-def test_table_prior_moves_segments_on_the_plane_to_background():
-    from adapt.mvss.pseudo import table_prior
+def test_raised_background_is_ignored():
+    from adapt.mvss.pseudo import plane_height
+    from adapt.mvss.pseudo_labels import ignore_raised_background
 
     depth = np.full((H, W), Z, np.float32)
     depth[10:30, 10:25] = Z - 0.1  # a box standing 10 cm in front of the "table" plane
     lab = np.zeros((H, W), np.int32)
-    lab[10:30, 10:25] = 1          # the box
-    lab[30:45, 35:60] = 2          # a piece of the table the network took for an object
-    out = table_prior(lab, depth, K)
-    assert (out[10:30, 10:25] == 1).all() and (out[30:45, 35:60] == 0).all()
-    # a second box the network missed (background in the pseudo-labels): ignored, not background
-    depth[35:45, 5:15] = Z - 0.05
-    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02)
-    assert (out[35:45, 5:15] == -1).all() and (out[30:45, 35:60] == 2).all() and (out[0:5] == 0).all()
-    # background behind the plane (a hole in the table showing the floor) stays background unless both sides
-    depth[2:6, 50:60] = Z + 0.2
-    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02)
-    assert (out[2:6, 50:60] == 0).all()
-    out = table_prior(lab, depth, K, objects_to_background=False, ignore_background_above_m=0.02,
-                      ignore_both_sides=True)
-    assert (out[2:6, 50:60] == -1).all() and (out[35:45, 5:15] == -1).all() and (out[0:2] == 0).all()
+    lab[10:30, 10:25] = 1          # the box, found
+    depth[35:45, 5:15] = Z - 0.05  # a second box the teacher missed (background in its labels)
+    depth[2:6, 50:60] = Z + 0.2    # a hole in the table showing the floor behind it
+    out = ignore_raised_background(lab, plane_height(depth, K), 0.02)
+    assert (out[35:45, 5:15] == -1).all() and (out[10:30, 10:25] == 1).all()
+    assert (out[2:6, 50:60] == 0).all() and (out[0:2] == 0).all()
+    assert ignore_raised_background(lab, None, 0.02) is lab and ignore_raised_background(lab, depth, 0.0) is lab
 
 
 def test_plane_share_is_the_table_part_of_the_view():

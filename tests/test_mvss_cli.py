@@ -56,7 +56,7 @@ def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
     rc = main(["adapt", str(scene), "--pose", "gt", "--weights", tiny_ckpt, "--out", str(out), "--gap", "3",
                "--max-pairs", "2", "--no-progress"])
     assert rc == 0
-    assert "pairs 2" in capsys.readouterr().out
+    assert "steps 2" in capsys.readouterr().out
     assert len((out / "log.jsonl").read_text().splitlines()) == 2
     assert json.loads((out / "summary.json").read_text())["finished"]
     # the adapted checkpoint is an ordinary segmentation checkpoint
@@ -122,7 +122,7 @@ def test_adapt_pose_option_reaches_the_pose_provider(tmp_path, tiny_ckpt, capsys
     assert json.loads((out / "config.json").read_text())["pose_options"] == {"downsample": 2}
 
 
-def test_background_term_flags_map_to_the_adapt_config():
+def test_adapt_flags_map_to_the_adapt_config():
     import argparse
 
     from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
@@ -133,19 +133,20 @@ def test_background_term_flags_map_to_the_adapt_config():
     p = argparse.ArgumentParser()
     add_adapt_options(p)
     assert config_from_args(p.parse_args([])) == AdaptConfig()
-    paper = config_from_args(p.parse_args(["--paper-losses"]))
-    assert all(getattr(paper, k) == v for k, v in PAPER_OVERRIDES.items())
-    cfg = config_from_args(p.parse_args(["--background-intra", "5", "--background-ignore-above", "0",
-                                         "--ema-teacher", "0.9"]))
-    assert (cfg.w_intra_background, cfg.background_ignore_above_m, cfg.ema_teacher) == (5.0, 0.0, 0.9)
-    cfg = config_from_args(p.parse_args(["--adapt-option", "background_ignore_both_sides=true",
-                                         "--adapt-option", "w_inter=2"]))
-    assert cfg.background_ignore_both_sides is True and cfg.w_inter == 2
+    paper = config_from_args(p.parse_args(["--paper"]))
+    assert paper == AdaptConfig.paper() and all(getattr(paper, k) == v for k, v in PAPER_OVERRIDES.items())
+    cfg = config_from_args(p.parse_args(["--schedule", "paper", "--pairs-per-step", "2", "--steps", "7",
+                                         "--teacher", "ema", "--pseudo-labels", "geometric", "--no-dense",
+                                         "--max-pairs", "3", "--adapt-option", "ema_momentum=0.9"]))
+    assert (cfg.schedule, cfg.pairs_per_step, cfg.steps, cfg.teacher, cfg.pseudo_labels, cfg.w_dense,
+            cfg.max_pairs_per_sequence, cfg.ema_momentum) == ("paper", 2, 7, "ema", "geometric", 0.0, 3, 0.9)
     with pytest.raises(ConfigError, match="no_such_option"):
         config_from_args(p.parse_args(["--adapt-option", "no_such_option=1"]))
+    with pytest.raises(ConfigError, match="max_pairs_per_sequence"):
+        config_from_args(p.parse_args(["--max-pairs", "0"]))
     c = argparse.ArgumentParser()
     add_arguments(c)
-    assert build_config(c.parse_args(["--out", "x", "--adapt-option", "ema_teacher=0.9"])).adapt["ema_teacher"] == 0.9
+    assert build_config(c.parse_args(["--out", "x", "--adapt-option", "epochs=2"])).adapt["epochs"] == 2
     with pytest.raises(ConfigError, match="no_such_option"):
         build_config(c.parse_args(["--out", "x", "--adapt-option", "no_such_option=1"]))
 
@@ -174,7 +175,7 @@ def test_compare_learning_curve_matches_the_uninterrupted_pass(tmp_path, tiny_ck
     rows = {d: {r["name"]: r for r in json.loads((tmp_path / d / "report.json").read_text())["rows"]}
             for d in ("curve", "plain")}
     curve = rows["curve"]["mvss-gt"]["curve"]
-    assert [(p["scenes"], p["pairs"]) for p in curve] == [(1, 2), (2, 4)]
+    assert [(p["scenes"], p["steps"]) for p in curve] == [(1, 2), (2, 4)]
     assert "curve" not in rows["plain"]["mvss-gt"]
     # stopping to score the held-out scene does not change the pass
     assert curve[-1]["heldout_scenes"] == rows["plain"]["mvss-gt"]["heldout_scenes"]
@@ -199,7 +200,3 @@ def test_long_sequential_benchmarks_render_scenes_on_use():
         for i in range(3):
             assert np.array_equal(lazy_seq[i].rgb, seq[i].rgb) and np.array_equal(lazy_seq[i].labels, seq[i].labels)
     assert len(RenderedScene._last) == 1
-    # the interleaved order visits every scene in turn: kept in memory
-    inter, _ = render_benchmark(CompareConfig(adapt_scenes=2, heldout_scenes=1, frames=3, render_size=(64, 48),
-                                              in_memory_scenes=1, adapt={"order": "interleaved"}))
-    assert not any(isinstance(s, RenderedScene) for s in inter)

@@ -72,23 +72,11 @@ def test_dense_loss_skips_objects_without_hard_pixels():
     assert dense_loss(e, e, lab, lab).item() == 0.0
 
 
-def test_dense_loss_shared_and_per_anchor_negatives_agree_on_average():
-    lab = _labels()
-    e_r = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.3, seed=1)
-    e_t = _embed(lab, {0: 0, 1: 2, 2: 1}, noise=0.3, seed=2)
-    shared = [dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(s)).item() for s in range(3)]
-    per = dense_loss(e_r, e_t, lab, lab, generator=torch.Generator().manual_seed(0), per_anchor_negatives=True).item()
-    assert abs(sum(shared) / 3 - per) < 0.1 * per
-
-
-def test_mvss_loss_background_pair_is_one_more_positive():
+def test_mvss_loss_backgrounds_are_negatives_only():
     lab = _labels()
     e_r = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)
     e_t = _embed(lab, {0: 0, 1: 1, 2: 2}, noise=0.0)
-    # 3 pairs (background + 2 objects) = 6 anchors, each: positive logit 2, 4 orthogonal others; / K = 2 objects
-    with_bg = mvss_loss(e_r, e_t, lab, lab, background_pair=True)
-    assert with_bg.item() == pytest.approx(3 * math.log(1 + 4 * math.exp(-2.0)), abs=1e-4)
-    # as a negative only, the two (aligned) backgrounds make every object anchor's denominator no worse
+    # 2 object pairs = 4 anchors, each: positive logit 2, 4 orthogonal others (2 objects, 2 backgrounds); / K = 2
     assert mvss_loss(e_r, e_t, lab, lab).item() == pytest.approx(2 * math.log(1 + 4 * math.exp(-2.0)), abs=1e-4)
 
 

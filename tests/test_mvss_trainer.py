@@ -1,22 +1,25 @@
-"""End-to-end MVSS steps on a tiny 64x48 synthetic target scene: a step trains and logs; resume is exact."""
+"""MVSS adaptation on a tiny 64x48 synthetic target scene: schedule, steps, teachers, resume, bad input."""
 import copy
-
 import json
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
 from adapt.losses import ucn_losses  # noqa: E402
 from adapt.mvss.config import AdaptConfig  # noqa: E402
-from adapt.mvss.pairs import sample_pairs, schedule  # noqa: E402
-from adapt.mvss.trainer import adapt, read_log  # noqa: E402
+from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs, sample_pairs  # noqa: E402
+from adapt.mvss.trainer import MVSSTrainer, NothingTrainedError, adapt, learning_rate, read_log  # noqa: E402
 from adapt.networks import build_network  # noqa: E402
 from adapt.preprocess import frames_to_batch  # noqa: E402
 from adapt.segmenter import Segmenter  # noqa: E402
 from mvss_geo.errors import ConfigError  # noqa: E402
 
 SIZE = (64, 48)
+#: small losses, per-frame network pseudo-labels of a frozen teacher: the cheapest real configuration
+FAST = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=2,
+            warmup_steps=2)
 
 
 @pytest.fixture(scope="module")
@@ -48,106 +51,132 @@ def _segmenter(state) -> Segmenter:
     return Segmenter(net, size=SIZE, max_shift_pixels=1000, num_seeds=30)
 
 
-def test_pair_schedule():
+def _weights_equal(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.network.state_dict().values(), b.network.state_dict().values()))
+
+
+def test_pair_sampling_and_schedules():
     assert sample_pairs(15, gap=10) == [(0, 10), (1, 11), (2, 12), (3, 13), (4, 14)]
     assert sample_pairs(15, gap=10, stride=2) == [(0, 10), (2, 12), (4, 14)]
     assert sample_pairs(15, gap=10, max_pairs=2) == [(0, 10), (2, 12)]
-    assert [(p.sequence, p.r) for p in schedule([12, 11], gap=10)] == [(0, 0), (0, 1), (1, 0)]
     with pytest.raises(ConfigError):
         sample_pairs(5, gap=0)
-    mixed = [(p.sequence, p.r) for p in schedule([13, 11, 12], gap=10, order="interleaved")]
-    assert mixed == [(0, 0), (1, 0), (2, 0), (0, 1), (2, 1), (0, 2)]
-    with pytest.raises(ConfigError):
-        schedule([12], gap=10, order="shuffled")
+    pairs = all_pairs([13, 11, 12], gap=10)
+    assert [(p.sequence, p.r) for p in pairs] == [(0, 0), (0, 1), (0, 2), (1, 0), (2, 0), (2, 1)]
+    paper = PairSchedule(pairs, "paper", 1)
+    assert len(paper) == 6 and [paper.step(k)[0] for k in range(6)] == pairs
+    sh = PairSchedule(pairs, "shuffled", pairs_per_step=4, epochs=2, seed=5)
+    assert len(sh) == 3
+    seen = [p for k in range(3) for p in sh.step(k)]
+    assert sorted(map(tuple, map(lambda p: (p.sequence, p.r), seen[:6]))) == sorted((p.sequence, p.r) for p in pairs)
+    assert seen[:6] != pairs and seen[:6] != seen[6:]              # shuffled, and reshuffled each epoch
+    again = PairSchedule(pairs, "shuffled", pairs_per_step=4, epochs=2, seed=5)
+    assert [again.step(k) for k in (2, 0, 1)] == [sh.step(k) for k in (2, 0, 1)]   # (seed, step) alone decide
+    assert [p for k in range(3) for p in PairSchedule(pairs, "shuffled", 4, 2, seed=6).step(k)] != seen
+    assert len(PairSchedule(pairs, "shuffled", 4, epochs=2, steps=7)) == 7
+    with pytest.raises(IndexError):
+        sh.step(3)
+
+
+def test_learning_rate_warms_up_then_decays():
+    cfg = AdaptConfig(lr=1e-3, warmup_steps=4, lr_final_fraction=0.1)
+    lrs = [learning_rate(cfg, k, 24) for k in range(24)]
+    assert lrs[:4] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3])
+    assert lrs[4] == pytest.approx(1e-3) and lrs[14] == pytest.approx(0.55e-3)
+    assert all(a >= b for a, b in zip(lrs[4:], lrs[5:])) and lrs[-1] > 1e-4
+    assert learning_rate(AdaptConfig.paper(), 100, 200) == pytest.approx(1e-5)   # the paper: constant
 
 
 def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
     seg = _segmenter(pretrained)
-    before = [p.detach().clone() for p in seg.network.parameters()]
-    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=3, dense_anchors=32, dense_negatives=32)
+    before = copy.deepcopy(seg.network.state_dict())
+    cfg = AdaptConfig(**FAST, steps=3)
     res = adapt([scene], seg, cfg, out_dir=tmp_path)
     recs = read_log(tmp_path / "log.jsonl")
-    assert len(recs) == 3 == res.steps
-    trained = [r for r in recs if r["losses"]]
-    assert trained and res.trained == len(trained)
-    assert set(trained[0]["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
-    assert all(r["matched"] >= 1 for r in trained)
-    changed = sum(float((a - b).abs().sum()) for a, b in zip(before, seg.network.state_dict().values()))
-    assert changed > 0
+    assert len(recs) == 3 == res.steps and res.pairs == 6
+    assert all(len(r["pairs"]) == 2 for r in recs)
+    trained = [p for r in recs for p in r["pairs"] if "skipped" not in p]
+    assert trained and res.trained == len(trained) and all(p["matched"] >= 1 for p in trained)
+    assert set(recs[0]["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
+    assert recs[0]["lr"] < recs[1]["lr"]                                       # warm-up
+    assert any(not torch.equal(v, before[k]) for k, v in seg.network.state_dict().items())
     assert (tmp_path / "checkpoint.pt").is_file() and (tmp_path / "summary.json").is_file()
-    assert set(res.seconds) >= {"pose", "forward", "clustering", "association", "losses", "step"}
+    assert set(res.seconds) >= {"prepare", "pose", "forward", "pseudo_labels", "association", "losses", "step"}
+    # the frozen teacher's pseudo-labels are computed once and saved with the run
+    assert (tmp_path / "pseudo_labels_round0.npz").is_file()
     # ablation: without the dense loss its term disappears from the log
-    seg2 = _segmenter(pretrained)
-    adapt([scene], seg2, cfg.replace(w_dense=0.0), out_dir=tmp_path / "nodense")
+    adapt([scene], _segmenter(pretrained), cfg.replace(w_dense=0.0), out_dir=tmp_path / "nodense")
     assert all("dense" not in r["losses"] for r in read_log(tmp_path / "nodense" / "log.jsonl"))
-    # the paper's method: no background term
-    seg3 = _segmenter(pretrained)
-    adapt([scene], seg3, AdaptConfig.paper(pose="gt", gap=3, max_pairs_per_sequence=2), out_dir=tmp_path / "paper")
-    assert all(set(r["losses"]) <= {"intra", "mvss", "dense"} for r in read_log(tmp_path / "paper" / "log.jsonl"))
+    # the paper's method: one pair per step in video order, its losses only
+    res = adapt([scene], _segmenter(pretrained), AdaptConfig.paper(pose="gt", gap=3, max_pairs_per_sequence=2),
+                out_dir=tmp_path / "paper")
+    recs = read_log(tmp_path / "paper" / "log.jsonl")
+    assert [(r["pairs"][0]["r"], r["pairs"][0]["t"]) for r in recs] == [(0, 3), (3, 6)]
+    assert all(set(r["losses"]) <= {"intra", "mvss", "dense"} for r in recs)
 
 
-def test_repeated_step_on_one_pair_lowers_its_loss(scene, pretrained):
-    """Training on the same pair again lowers that pair's loss (same pseudo-labels, same samples)."""
-    from adapt.mvss.trainer import MVSSTrainer
-    from adapt.mvss.pairs import FramePair
-    from adapt.preprocess import frame_to_tensors
-
+def test_repeated_step_on_the_same_pairs_lowers_their_loss(scene, pretrained):
+    cfg = AdaptConfig(**{**FAST, "lr": 1e-3, "warmup_steps": 0, "lr_final_fraction": 1.0})
     seg = _segmenter(pretrained)
-    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32)
     tr = MVSSTrainer(seg, cfg)
-    tr.poses.prepare(0, scene)
-    pair = FramePair(0, 5, 8)
-    frames = (scene[5], scene[8])
-    tensors = tuple(frame_to_tensors(f, SIZE) for f in frames)
+    plan = PairSchedule([FramePair(0, 5, 8), FramePair(0, 2, 5)], "paper", 2)
+    tr.prepare([scene], plan, None)
+    tr.refresh_labels([scene], 0)
     totals = []
     for _ in range(4):
         tr.step_index = 0  # same seeds every time
-        totals.append(tr.train_pair(pair, scene, frames, tensors)["total"])
+        totals.append(tr.train_step(plan.step(0), [scene], 1)["total"])
     assert totals[0] is not None and totals[-1] < totals[0]
 
 
-def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path):
-    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=4, checkpoint_every=2,
-                      dense_anchors=32, dense_negatives=32, seed=3)
+@pytest.mark.parametrize("teacher", ["frozen", "ema"])
+def test_resume_gives_the_uninterrupted_result(scene, pretrained, tmp_path, teacher):
+    cfg = AdaptConfig(**FAST, steps=4, checkpoint_every=2, seed=3, teacher=teacher, ema_momentum=0.5)
     full = _segmenter(pretrained)
     adapt([scene], full, cfg, out_dir=tmp_path / "full")
-    part = _segmenter(pretrained)
-    adapt([scene], part, cfg, out_dir=tmp_path / "part", stop_after=2)  # "interrupted" after 2 steps
-    again = _segmenter(pretrained)  # a fresh process would start from the shipped weights
+    adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "part", stop_after=2)  # "interrupted"
     first = json.loads((tmp_path / "part" / "summary.json").read_text())
+    again = _segmenter(pretrained)  # a fresh process starts from the pretrained weights
     res = adapt([scene], again, cfg, out_dir=tmp_path / "part")
-    assert res.steps == 4
-    # the speed of a resumed pass counts the time of both calls
-    assert res.wall_seconds > first["wall_seconds"] > 0
-    assert res.seconds["step"] > first["seconds_by_stage"]["step"]
-    for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
-        assert torch.equal(a, b)
+    assert res.steps == 4 and res.wall_seconds > first["wall_seconds"] > 0
+    assert _weights_equal(full, again)
     strip = lambda recs: [{k: v for k, v in r.items() if k != "seconds"} for r in recs]  # noqa: E731
     assert strip(read_log(tmp_path / "full" / "log.jsonl")) == strip(read_log(tmp_path / "part" / "log.jsonl"))
-    # a resumed pass over several scenes reports the trajectories of the ones finished before it too
-    two = cfg.replace(max_pairs_per_sequence=2)
-    adapt([scene, scene], _segmenter(pretrained), two, out_dir=tmp_path / "two", stop_after=2)
-    assert set(adapt([scene, scene], _segmenter(pretrained), two, out_dir=tmp_path / "two").trajectories) == {0, 1}
-    # resuming with other options is refused
+
+
+def test_a_refused_resume_touches_nothing(scene, pretrained, tmp_path):
+    cfg = AdaptConfig(**FAST, steps=2)
+    adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path, stop_after=1)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
     with pytest.raises(ConfigError, match="other options"):
-        adapt([scene], _segmenter(pretrained), cfg.replace(lr=1e-2), out_dir=tmp_path / "part")
+        adapt([scene], _segmenter(pretrained), cfg.replace(lr=1e-2), out_dir=tmp_path)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
+
+
+def test_nothing_trained_is_an_error(scene, pretrained, tmp_path):
+    blind = copy.deepcopy(scene)
+    for f in blind.frames:
+        f.depth_m[:] = 0.0
+    with pytest.raises(NothingTrainedError, match="no pair was trained"):
+        adapt([blind], _segmenter(pretrained), AdaptConfig(**FAST, steps=2), out_dir=tmp_path / "blind")
+    nopose = copy.deepcopy(scene)
+    for f in nopose.frames:
+        f.T_world_cam = np.full((4, 4), np.nan)
+    with pytest.raises(NothingTrainedError, match="reliable pose"):
+        adapt([nopose], _segmenter(pretrained), AdaptConfig(**FAST, steps=2), out_dir=tmp_path / "nopose")
 
 
 def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
-    seg = _segmenter(pretrained)
-    cfg = AdaptConfig(pose="sfm", pose_options={"size": [64, 48]}, gap=3, max_pairs_per_sequence=2,
-                      dense_anchors=32, dense_negatives=32)
-    res = adapt([scene], seg, cfg, out_dir=tmp_path)
-    recs = read_log(tmp_path / "log.jsonl")
-    assert all("pose" in r["losses"] for r in recs)
-    before = res.poses.net.state_dict()
+    cfg = AdaptConfig(**{**FAST, "pose": "sfm"}, pose_options={"size": [64, 48]}, steps=2)
+    res = adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
+    assert all("pose" in r["losses"] for r in read_log(tmp_path / "log.jsonl"))
     fresh = type(res.poses)(options={"size": [64, 48]})  # same seed: the untrained network
-    assert any(not torch.equal(a, b) for a, b in zip(before.values(), fresh.net.state_dict().values()))
+    assert any(not torch.equal(a, b) for a, b in zip(res.poses.net.state_dict().values(),
+                                                     fresh.net.state_dict().values()))
 
 
 def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(scene, tmp_path):
-    """An `mvss export-pose` file (no mask decoder, its own size and loss) plugs into `--pose sfm`: the
-    joint L_pose runs without the decoder, and pretraining starts from the checkpoint's weights."""
+    """An `mvss export-pose` file (no mask decoder, its own size and loss) plugs into `--pose sfm`."""
     from adapt.mvss.sfm import SfMPairPoses
     from adapt.pose import PoseExpNet, PoseLossConfig, TrainConfig
     from adapt.pose.checkpoint import export_weights, save_checkpoint
@@ -166,17 +195,13 @@ def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(sc
     start = {k: v.clone() for k, v in prov.net.state_dict().items()}
     prov.pretrain_steps = 2
     prov.prepare(0, scene)
-    after = prov.net.state_dict()
-    # moved by two small Adam steps from the loaded weights, not re-initialised
-    diffs = [float((after[k] - start[k]).abs().max()) for k in start if start[k].is_floating_point()]
+    diffs = [float((prov.net.state_dict()[k] - start[k]).abs().max()) for k in start if start[k].is_floating_point()]
     assert 0 < max(diffs) < 0.05
 
 
-def test_geometric_provider_skips_pairs_over_unreliable_frames(scene, pretrained, tmp_path):
+def test_pairs_over_unreliable_frames_are_skipped_and_counted(scene, pretrained, tmp_path):
     """A tracked trajectory with one unreliable frame: every pair spanning it is skipped and counted;
     the fb check re-registers the pair (here: a fake backend that answers with gt, so it passes)."""
-    import numpy as np
-
     from mvss_geo.geometry import relative_pose
     from odometry.base import PoseSource, RelativePose, Trajectory
     from odometry.registry import register
@@ -195,108 +220,74 @@ def test_geometric_provider_skips_pairs_over_unreliable_frames(scene, pretrained
             return Trajectory(sequence.gt_poses, sequence.timestamps, valid,
                               ["lost" if not v else "" for v in valid])
 
-    cfg = AdaptConfig(pose="fake-gt-test", gap=3, dense_anchors=16, dense_negatives=16)
-    res = adapt([scene], _segmenter(pretrained), cfg.replace(max_pairs_per_sequence=None), out_dir=tmp_path / "a")
-    recs = read_log(tmp_path / "a" / "log.jsonl")
-    spanning = [r for r in recs if r["r"] <= 4 <= r["t"]]
-    assert res.skipped_pose == len(spanning) == 4
-    assert all(not r["pose_valid"] and "lost" in r["skipped"] for r in spanning)
-    assert recs[-1]["skipped_pose_so_far"] == 4
+    cfg = AdaptConfig(**{**FAST, "pose": "fake-gt-test"}, schedule="paper")
+    res = adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "a")
+    pairs = [p for r in read_log(tmp_path / "a" / "log.jsonl") for p in r["pairs"]]
+    spanning = [p for p in pairs if p["r"] <= 4 <= p["t"]]
+    assert res.skipped_pose == len(spanning) == 4 and len(pairs) == 7
+    assert all("lost" in p["skipped"] for p in spanning)
     FakeGT.calls = 0
     res = adapt([scene], _segmenter(pretrained), cfg.replace(pose_check="fb", max_pairs_per_sequence=2),
                 out_dir=tmp_path / "b")
     assert FakeGT.calls == 4 and res.skipped_pose == 0  # forward + backward for each of the 2 pairs
 
 
-def test_geometric_pseudo_labels_train_on_the_views_own_depth_segments(scene, pretrained, tmp_path):
+def test_geometric_and_oracle_pseudo_labels(scene, pretrained, tmp_path):
     from adapt.mvss.pseudo import geometric_pseudo_labels
 
-    frame = scene.frames[0]
-    batch = frames_to_batch([frame], SIZE)
+    batch = frames_to_batch([scene.frames[0]], SIZE)
     lab = geometric_pseudo_labels(batch["xyz"][0, 2].numpy(), batch["K"][0])
     assert lab.shape == (SIZE[1], SIZE[0]) and lab.max() >= 1      # the rendered objects stand on the table
     assert set(lab[batch["valid"][0].numpy() == 0].tolist()) <= {0}  # no depth, no object
-    seg = _segmenter(pretrained)
-    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=2, dense_anchors=16, dense_negatives=16,
-                      pseudo_labels="geometric")
-    res = adapt([scene], seg, cfg, out_dir=tmp_path)
-    assert res.trained >= 1 and all(r["matched"] >= 1 for r in read_log(tmp_path / "log.jsonl") if r["losses"])
-    # the diagnostic ceiling trains on the ground truth, and says so when there is none
-    res = adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="oracle"), out_dir=tmp_path / "oracle")
-    assert res.trained >= 1
+    cfg = AdaptConfig(**{**FAST, "pseudo_labels": "geometric"}, steps=2)
+    assert adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "geo").trained >= 1
+    assert adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="oracle"),
+                 out_dir=tmp_path / "oracle").trained >= 1
     with pytest.raises(ConfigError, match="pseudo_labels"):
         AdaptConfig(pseudo_labels="teacher")
 
 
-def test_ema_teacher_follows_the_network_and_resumes_exactly(scene, pretrained, tmp_path):
-    """Mean teacher: after one step teacher = m * before + (1 - m) * network; its state is checkpointed."""
-    from adapt.mvss.pairs import FramePair
-    from adapt.mvss.trainer import MVSSTrainer
-    from adapt.preprocess import frame_to_tensors
-
-    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32, ema_teacher=0.75,
-                      w_intra_background=1.0, dense_background_anchors=True, mvss_background_pair=True)
-    tr = MVSSTrainer(_segmenter(pretrained), cfg)
-    tr.poses.prepare(0, scene)
-    frames = (scene[5], scene[8])
-    rec = tr.train_pair(FramePair(0, 5, 8), scene, frames, tuple(frame_to_tensors(f, SIZE) for f in frames))
-    assert set(rec["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
-    net, teacher = tr.network.state_dict(), tr.teacher.state_dict()
-    for k, before in pretrained.items():
-        if before.dtype.is_floating_point:
-            assert torch.allclose(teacher[k], 0.75 * before + 0.25 * net[k], atol=1e-6)
-    assert any(not torch.equal(teacher[k], net[k]) for k in net)
-    # resume mid-run (teacher included) gives the uninterrupted run's weights
-    cfg = cfg.replace(max_pairs_per_sequence=4, checkpoint_every=2, lr=1e-4)
-    full = _segmenter(pretrained)
-    adapt([scene], full, cfg, out_dir=tmp_path / "full")
-    adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "part", stop_after=2)
-    again = _segmenter(pretrained)
-    adapt([scene], again, cfg, out_dir=tmp_path / "part")
-    for a, b in zip(full.network.state_dict().values(), again.network.state_dict().values()):
-        assert torch.equal(a, b)
-    with pytest.raises(ConfigError, match="ema_teacher"):
-        AdaptConfig(ema_teacher=-0.1)
-
-
-def test_frozen_teacher_keeps_the_pretrained_network(scene, pretrained):
-    """ema_teacher=1: pseudo-labels always come from the network as it was before adapting."""
-    from adapt.mvss.pairs import FramePair
-    from adapt.mvss.trainer import MVSSTrainer
-    from adapt.preprocess import frame_to_tensors
-
-    cfg = AdaptConfig(pose="gt", gap=3, lr=1e-3, dense_anchors=32, dense_negatives=32, ema_teacher=1.0)
-    tr = MVSSTrainer(_segmenter(pretrained), cfg)
-    tr.poses.prepare(0, scene)
-    for r, t in ((5, 8), (6, 9)):
-        frames = (scene[r], scene[t])
-        tr.train_pair(FramePair(0, r, t), scene, frames, tuple(frame_to_tensors(f, SIZE) for f in frames))
-    teacher, net = tr.teacher.state_dict(), tr.network.state_dict()
-    assert all(torch.equal(teacher[k], v) for k, v in pretrained.items())
-    assert any(not torch.equal(net[k], v) for k, v in pretrained.items())
-    with pytest.raises(ConfigError, match="ema_teacher"):
-        AdaptConfig(ema_teacher=1.5)
+def test_teachers(scene, pretrained):
+    """ema: after one step teacher = m * before + (1 - m) * network; frozen: the pretrained network stays."""
+    plan = PairSchedule([FramePair(0, 5, 8), FramePair(0, 1, 4)], "paper", 2)
+    for teacher in ("ema", "frozen"):
+        cfg = AdaptConfig(**{**FAST, "lr": 1e-3, "warmup_steps": 0}, teacher=teacher, ema_momentum=0.75)
+        tr = MVSSTrainer(_segmenter(pretrained), cfg)
+        tr.prepare([scene], plan, None)
+        tr.refresh_labels([scene], 0)
+        tr.train_step(plan.step(0), [scene], 1)
+        net, tea = tr.network.state_dict(), tr.teacher.state_dict()
+        assert any(not torch.equal(net[k], v) for k, v in pretrained.items())
+        for k, before in pretrained.items():
+            if teacher == "frozen":
+                assert torch.equal(tea[k], before)
+            elif before.dtype.is_floating_point:
+                assert torch.allclose(tea[k], 0.75 * before + 0.25 * net[k], atol=1e-6)
+    student = MVSSTrainer(_segmenter(pretrained), AdaptConfig(**FAST, teacher="student"))
+    assert student.teacher is None
+    with pytest.raises(ConfigError, match="ema_momentum"):
+        AdaptConfig(ema_momentum=1.0)
 
 
 def test_background_weight_follows_the_table_share(scene, pretrained, tmp_path):
-    cfg = AdaptConfig(pose="gt", gap=3, max_pairs_per_sequence=2, dense_anchors=16, dense_negatives=16,
-                      background_intra_full_share=2.0)  # unreachable: the weight is scaled by share / 2
+    cfg = AdaptConfig(**{**FAST, "pairs_per_step": 1}, steps=2, background_intra_full_share=2.0)  # weight x share/2
     adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
-    trained = [r for r in read_log(tmp_path / "log.jsonl") if r["losses"]]
-    assert trained
-    for r in trained:
-        assert 0 < r["plane_share"] <= 1
+    recs = [r for r in read_log(tmp_path / "log.jsonl") if r["losses"]]
+    assert recs
+    for r in recs:
+        share = r["pairs"][0]["plane_share"]
+        assert 0 < share <= 1
         l = r["losses"]
-        expected = (cfg.w_intra * l["intra"] + cfg.w_intra_background * r["plane_share"] / 2.0 * l["intra_bg"]
+        expected = (cfg.w_intra * l["intra"] + cfg.w_intra_background * share / 2.0 * l["intra_bg"]
                     + cfg.w_mvss * l["mvss"] + cfg.w_dense * l["dense"])
         assert abs(r["total"] - expected) < 1e-3 * max(1.0, abs(expected))
 
 
 def test_falling_object_count_is_reported_once(pretrained, caplog):
-    """The long-pass collapse (fewer and fewer pseudo-label objects) is logged, and kept in the summary."""
+    """The self-training collapse (fewer and fewer pseudo-label objects) is logged, and kept in the summary."""
     import logging
 
-    from adapt.mvss.trainer import OBJECTS_WINDOW, MVSSTrainer
+    from adapt.mvss.trainer import OBJECTS_WINDOW
 
     tr = MVSSTrainer(_segmenter(pretrained), AdaptConfig(pose="gt"))
     for _ in range(OBJECTS_WINDOW):

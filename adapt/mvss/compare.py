@@ -27,7 +27,7 @@ import numpy as np
 from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter, read_checkpoint
 from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
 from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
-from adapt.mvss.pairs import schedule
+from adapt.mvss.pairs import PairSchedule, all_pairs
 from adapt.mvss.trainer import CHECKPOINT, adapt
 from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDSequence
@@ -35,7 +35,9 @@ from mvss_geo.io_utils import atomic_write_json
 
 log = logging.getLogger(__name__)
 
-ALL_POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "sfm")
+ALL_POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "fusion", "sfm")
+#: ATE levels (cm) of the pose-error sweep: ground truth with drift and noise of that ATE
+DEFAULT_ATE_SWEEP = (0.5, 1.0, 2.0, 5.0, 10.0)
 ALL_GAPS = (1, 4, 7, 10, 13, 16)
 
 
@@ -49,6 +51,8 @@ class CompareConfig:
     frames: int = 64
     render_size: tuple[int, int] = (320, 240)
     poses: tuple[str, ...] = ("gt", "posegraph")
+    pose_options: dict = field(default_factory=dict)   # {pose name: its options}, e.g. {"sfm": {"weights": ...}}
+    ate_sweep: tuple[float, ...] = ()  # cm: rows adapted with ground truth + drift/noise of this ATE (f_vs_ate.png)
     default_pose: str = "posegraph"
     gaps: tuple[int, ...] = (1, 10, 16)
     no_dense: bool = True
@@ -159,8 +163,7 @@ def render_benchmark(cfg: CompareConfig, progress: bool = False) -> tuple[list, 
     from mvss_geo.synth import render_sequence
 
     synth = target_config(cfg.frames)
-    lazy = (cfg.adapt_scenes > cfg.in_memory_scenes
-            and cfg.adapt.get("order", AdaptConfig().order) == "sequential")
+    lazy = cfg.adapt_scenes > cfg.in_memory_scenes
     out = []
     for split, n in (("adapt", cfg.adapt_scenes), ("heldout", cfg.heldout_scenes)):
         seqs = []
@@ -187,15 +190,18 @@ def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
     """(row name, AdaptConfig overrides or None for the un-adapted rows) in report order."""
     rows: list[tuple[str, Optional[dict]]] = [("pretrained", None), ("supervised", None)]
     for p in cfg.poses:
-        rows.append((f"mvss-{p}", {"pose": p}))
+        rows.append((f"mvss-{p}", {"pose": p, "pose_options": dict(cfg.pose_options.get(p, {}))}))
+    for a in cfg.ate_sweep:
+        rows.append((f"mvss-gt-ate{a:g}cm", {"pose": "gt", "pose_options": {"ate_m": a / 100.0, "seed": cfg.seed}}))
+    default = {"pose": cfg.default_pose, "pose_options": dict(cfg.pose_options.get(cfg.default_pose, {}))}
     if cfg.paper_row:
-        rows.append((f"mvss-{cfg.default_pose}-paper", {"pose": cfg.default_pose, **PAPER_OVERRIDES}))
+        rows.append((f"mvss-{cfg.default_pose}-paper", {**default, **PAPER_OVERRIDES}))
     if cfg.no_dense:
-        rows.append((f"mvss-{cfg.default_pose}-nodense", {"pose": cfg.default_pose, "w_dense": 0.0}))
+        rows.append((f"mvss-{cfg.default_pose}-nodense", {**default, "w_dense": 0.0}))
     default_gap = AdaptConfig().gap
     for g in cfg.gaps:
         if g != cfg.adapt.get("gap", default_gap):
-            rows.append((f"mvss-{cfg.default_pose}-gap{g}", {"pose": cfg.default_pose, "gap": g}))
+            rows.append((f"mvss-{cfg.default_pose}-gap{g}", {**default, "gap": g}))
     return rows
 
 
@@ -264,8 +270,10 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
     """What a finished row depends on: a row stays valid when only the list of rows changes
     (and only the supervised row depends on the supervised checkpoint)."""
     d = cfg.to_dict()
-    for k in ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses"):
+    for k in ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "ate_sweep"):
         d.pop(k)
+    pose = name[len("mvss-"):].split("-")[0] if name.startswith("mvss-") else None
+    d["pose_options"] = d["pose_options"].get(pose, {}) if pose else {}
     if name != "supervised":
         d.pop("supervised_weights")
         d.pop("supervised_steps")
@@ -276,20 +284,15 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
 
 
 def curve_milestones(cfg: CompareConfig, acfg: AdaptConfig, lengths: list[int]) -> list[tuple[int, int]]:
-    """(scenes, pairs done) at which the learning curve is measured, before the end of the pass.
-
-    Sequential order: after the last pair of the k-th scene. Interleaved order (every scene from
-    the start): after the share k / N of the pass, i.e. as many pairs as k scenes hold.
-    """
-    plan = schedule(lengths, acfg.gap, acfg.stride, acfg.max_pairs_per_sequence, acfg.order)
+    """(scenes, steps done) at which the learning curve is measured, before the end of the run: after the
+    share k / N of the steps for k in `cfg.curve` (N adapt scenes), i.e. as many pairs as k scenes hold."""
+    plan = PairSchedule(all_pairs(lengths, acfg.gap, acfg.stride, acfg.max_pairs_per_sequence), acfg.schedule,
+                        acfg.pairs_per_step, acfg.epochs, acfg.steps, acfg.seed)
     out = []
     for k in sorted(set(cfg.curve)):
         if not 0 < k < len(lengths):
             continue
-        if acfg.order == "sequential":
-            n = sum(1 for p in plan if p.sequence < k)
-        else:
-            n = round(len(plan) * k / len(lengths))
+        n = round(len(plan) * k / len(lengths))
         if 0 < n < len(plan) and all(n != m for _, m in out):
             out.append((k, n))
     return out
@@ -308,17 +311,17 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
     ckpt = run_dir / CHECKPOINT
     done = int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
     for k, n in curve_milestones(cfg, acfg, [len(s) for s in adapt_seqs]):
-        if any(p["pairs"] == n for p in points):
+        if any(p["steps"] == n for p in points):
             continue
         if done > n:
-            raise ConfigError(f"mvss compare: {ckpt} is past the curve point at {n} pairs ({done} done) but "
+            raise ConfigError(f"mvss compare: {ckpt} is past the curve point at {n} steps ({done} done) but "
                               f"{curve_path} has no such point; delete {run_dir} to rerun the row")
         done = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
                      meta=meta, trajectory_dir=trajectory_dir).steps
         h = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
-        points.append({"scenes": k, "pairs": n, "heldout_scenes": h})
+        points.append({"scenes": k, "steps": n, "heldout_scenes": h})
         atomic_write_json(curve_path, points)
-        log.info("row %s: after %d scenes (%d pairs) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
+        log.info("row %s: after %d scenes' share (%d steps) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
                  h["overlap_f"], h["boundary_f"])
     res = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, meta=meta,
                 trajectory_dir=trajectory_dir)
@@ -364,16 +367,14 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
             from adapt.mvss.sfm import track_all
 
             row["ate_m"] = mean_ate(track_all(res, adapt_seqs), adapt_seqs)
-        elif acfg.pose != "gt":
+        else:  # ground truth: 0, or the sweep's perturbed trajectory's own ATE
             row["ate_m"] = mean_ate(res.trajectories, adapt_seqs)
-        else:
-            row["ate_m"] = 0.0
     t0 = time.perf_counter()
     row["adapted_scenes"] = summarize(evaluate_segmenter(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["heldout_scenes"] = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["eval_seconds"] = time.perf_counter() - t0
     if overrides is not None and curve is not None:
-        row["curve"] = curve + [{"scenes": len(adapt_seqs), "pairs": row["run"]["steps"],
+        row["curve"] = curve + [{"scenes": len(adapt_seqs), "steps": row["run"]["steps"],
                                  "heldout_scenes": row["heldout_scenes"]}]
     if cfg.overlays:
         from adapt.mvss.report import write_overlays

@@ -16,9 +16,10 @@ from mvss_geo.io_utils import atomic_write_json
 def run_demo(out_dir: Path, frames: int = 96, size: tuple[int, int] = (320, 240), scene: int = 100,
              pose: str = "posegraph", gap: int = 10, lr: Optional[float] = None, weights: Optional[str] = None,
              progress: bool = True, print_fn: Callable[[str], None] = lambda s: None) -> dict:
-    """Returns {"before", "after" (Overlap/Boundary P/R/F in %), "ate_m", "run", "seconds", "overlays"}.
+    """Returns {"before", "after", "supervised" (Overlap/Boundary P/R/F in %; the shipped supervised
+    network's, the upper bound), "ate_m", "run", "seconds", "overlays"}.
 
-    Overlays: image | ground truth | pretrained | adapted, for 3 frames of the scene.
+    Overlays: RGB | ground truth | before | after, captioned, for 3 frames of the scene.
     """
     from adapt.mvss.compare import target_config
     from mvss_geo.datasets.graspnet_writer import scene_seed
@@ -29,17 +30,22 @@ def run_demo(out_dir: Path, frames: int = 96, size: tuple[int, int] = (320, 240)
     print_fn(f"rendering target scene {scene}: {frames} frames at {size[0]}x{size[1]} ...")
     seq = render_sequence(target_config(frames), scene_seed(0, "target", scene), frames, size)
     seq.name = f"target-{scene:04d}"
+    from adapt.checkpoint import SUPERVISED_WEIGHTS
+
+    supervised = summarize(evaluate_segmenter(load_segmenter(SUPERVISED_WEIGHTS), [seq])) \
+        if SUPERVISED_WEIGHTS.is_file() else None
     seg = load_segmenter(weights)
     before = summarize(evaluate_segmenter(seg, [seq]))
     before_preds = seg.segment_batch([seq[i] for i in overlay_indices(seq, 3)])
     cfg = AdaptConfig(pose=pose, gap=gap, checkpoint_every=0, **({"lr": lr} if lr is not None else {}))
-    print_fn(f"adapting the pretrained network with {pose} poses, {len(seq) - gap} frame pairs ...")
+    print_fn(f"adapting the pretrained network with {pose} poses on {len(seq) - gap} frame pairs ...")
     res = adapt([seq], seg, cfg, out_dir=out_dir / "run", resume=False, progress=progress,
                 meta={"command": "mvss demo"})
     after = summarize(evaluate_segmenter(seg, [seq]))
-    overlays = write_overlays(seg, seq, out_dir / "overlays", 3, before=before_preds)
+    overlays = write_overlays(seg, seq, out_dir / "overlays", 3, before=before_preds,
+                              names=("before (pretrained)", "after (adapted)"))
     ate = mean_ate(res.trajectories, [seq]) if pose not in ("gt", "sfm") else (0.0 if pose == "gt" else None)
-    out = {"before": before, "after": after, "ate_m": ate, "run": res.as_dict(),
+    out = {"before": before, "after": after, "supervised": supervised, "ate_m": ate, "run": res.as_dict(),
            "seconds": time.perf_counter() - t0, "overlays_dir": str(out_dir / "overlays"), "overlays": overlays,
            "scene": scene, "frames": frames, "size": list(size), "pose": pose}
     atomic_write_json(out_dir / "demo.json", out)

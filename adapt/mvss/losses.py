@@ -16,15 +16,14 @@ object pair (the same k in both views), -1 ignore.
   (cosine similarity to the prototype below 0.99); each anchor is contrasted
   against the prototype and `n_negatives` pixels of other segments (segment
   drawn uniformly among the others, background included, then a pixel within
-  it; one set per object shared by its anchors, or one set per anchor as ReCo's
-  code with `per_anchor_negatives`), cross-entropy with temperature tau. As in ReCo, prototype and negatives
+  it; one set per object shared by its anchors: the expectation of ReCo's per-anchor sets at a
+  twentieth of the cost), cross-entropy with temperature tau. As in ReCo, prototype and negatives
   are keys without gradient; the anchors carry it.
 
-Published code vs paper (ma-wenxuan/MVSS, `compute_reco_loss` / its SimCLR term): the code also uses
-the background as an anchor segment of L_dense and the two backgrounds as a positive pair of L_mvss.
-`background_anchors` / `background_pair` switch these on (off = the paper's text). Without a
+Published code vs paper (ma-wenxuan/MVSS, `compute_reco_loss`): the code also uses the background as an
+anchor segment of L_dense; `background_anchors` switches this on (off = the paper's text). Without a
 background anchor nothing pulls the background's pixels together: it spreads in embedding space and
-mean shift cuts the table into large false objects (docs/adaptation.md, 2026-12-13).
+mean shift cuts the table into large false objects.
 """
 from __future__ import annotations
 
@@ -53,15 +52,12 @@ def segment_means(feats: torch.Tensor, labels: torch.Tensor, n_segments: int) ->
 
 def mvss_loss(
     emb_r: torch.Tensor, emb_t: torch.Tensor, labels_r: torch.Tensor, labels_t: torch.Tensor, tau: float = 0.5,
-    background_pair: bool = False,
 ) -> torch.Tensor:
     """L_mvss, NT-Xent over the object means of both views (paper eqs. 4-5).
 
     Args:
         emb_r, emb_t: D x H x W embeddings of the reference and target views.
         labels_r, labels_t: H x W int pseudo-labels (0 background, 1..K pairs, -1 ignore).
-        background_pair: the two background means are one more positive pair (anchors too, as
-            the published code's SimCLR over all cluster means) instead of negatives only.
     Returns:
         Scalar loss; 0 (still attached to the graph) when no pair is present in both views.
     """
@@ -74,13 +70,9 @@ def mvss_loss(
     k = len(pairs)
     if k == 0:
         return emb_r.sum() * 0.0 + emb_t.sum() * 0.0
-    bg_pair = background_pair and cnt_r[0] > 0 and cnt_t[0] > 0
-    if bg_pair:
-        pairs = torch.cat([pairs.new_zeros(1), pairs])   # background: pair number 0, an anchor like the objects
-    z = [mean_r[pairs], mean_t[pairs]]
-    if not bg_pair:  # the backgrounds are negatives only
-        z += [mean_r[:1]] if cnt_r[0] > 0 else []
-        z += [mean_t[:1]] if cnt_t[0] > 0 else []
+    z = [mean_r[pairs], mean_t[pairs]]            # the backgrounds are negatives only
+    z += [mean_r[:1]] if cnt_r[0] > 0 else []
+    z += [mean_t[:1]] if cnt_t[0] > 0 else []
     z = F.normalize(torch.cat(z), dim=1)
     logits = z @ z.t() / tau
     logits = logits.masked_fill(torch.eye(len(z), dtype=torch.bool), float("-inf"))
@@ -100,16 +92,12 @@ def dense_loss(
     n_negatives: int = 256,
     hard_threshold: float = 0.99,
     generator: Optional[torch.Generator] = None,
-    per_anchor_negatives: bool = False,
     background_anchors: bool = False,
 ) -> torch.Tensor:
     """L_dense, pixel-to-region contrast over the matched objects (paper eqs. 6-7).
 
     Args as `mvss_loss`, plus the sample sizes, the hard-anchor threshold and a
     torch.Generator for the sampling (reproducible runs).
-    per_anchor_negatives: draw `n_negatives` for every anchor (ReCo's code: anchors x negatives
-        keys, ~25 ms of gathering per object on one core) instead of one set of `n_negatives`
-        shared by the object's anchors (default: the same expected loss, 20x cheaper).
     background_anchors: the background (label 0) is an anchor segment too: its hard pixels are
         pulled to the background prototype and pushed from the objects (the published code's
         `compute_reco_loss` loops over every segment, background included). False: objects only.
@@ -141,17 +129,13 @@ def dense_loss(
         anchor_idx = hard[torch.randint(len(hard), (n_anchors,), generator=generator)]
         with torch.no_grad():
             # a segment uniformly among the others, then a pixel uniformly within it
-            shape = (n_anchors, n_negatives) if per_anchor_negatives else (n_negatives,)
-            seg = others[torch.randint(len(others), shape, generator=generator)]
-            u = torch.rand(shape, generator=generator)
+            seg = others[torch.randint(len(others), (n_negatives,), generator=generator)]
+            u = torch.rand((n_negatives,), generator=generator)
             pos = starts[seg] + (u * counts[seg]).long().clamp(max=counts[seg].long() - 1)
-            negatives = keys_all[order[pos]]                        # [A x] N x D
+            negatives = keys_all[order[pos]]                        # N x D
         anchors = F.normalize(feats[anchor_idx], dim=1)
         positive = anchors @ protos[obj]                             # A
-        if per_anchor_negatives:
-            negative = torch.einsum("ad,akd->ak", anchors, negatives)
-        else:
-            negative = anchors @ negatives.t()                       # A x N
+        negative = anchors @ negatives.t()                           # A x N
         logits = torch.cat([positive[:, None], negative], 1) / tau
         losses.append(F.cross_entropy(logits, torch.zeros(n_anchors, dtype=torch.long)))
     return torch.stack(losses).mean() if losses else zero

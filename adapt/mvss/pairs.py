@@ -1,20 +1,28 @@
-"""Frame-pair sampling of the online MVSS pass (paper section IV-A).
+"""Frame pairs of an MVSS adaptation and the order in which the optimiser steps visit them.
 
-Each step takes a reference frame r and a target frame t = r + gap. One pass
-visits r = 0, stride, 2 * stride, ... in order, so each pair is seen once; with
-the paper's stride 1 a 256-frame video gives 256 - gap pairs.
+A pair is a reference frame r and a target frame t = r + gap of one sequence (paper section IV-A).
+Two schedules:
+- "paper": one online pass, r = 0, stride, ... in video order, one sequence after the other, one
+  pair per step (each pair seen once).
+- "shuffled": the pairs of all sequences form one list; each epoch is a fresh permutation of it drawn
+  from (seed, epoch), and step k takes the next `pairs_per_step` pairs of the concatenated epochs
+  (the published MVSS code's sampler). The pairs of step k depend only on (seed, k), so a resumed run
+  repeats the uninterrupted one.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
+
+import numpy as np
 
 from mvss_geo.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class FramePair:
-    """One step's input: sequence number (in the list given to the trainer) and two frame indices."""
+    """One pair: sequence number (in the list given to the trainer) and two frame indices."""
 
     sequence: int
     r: int
@@ -32,21 +40,53 @@ def sample_pairs(n_frames: int, gap: int = 10, stride: int = 1, max_pairs: Optio
     return pairs
 
 
-#: how the pairs of several sequences are ordered in the one pass (each sequence stays in frame order)
-ORDERS = ("sequential", "interleaved")
+def all_pairs(lengths: list[int], gap: int = 10, stride: int = 1, max_pairs: Optional[int] = None) -> list[FramePair]:
+    """The pairs of every sequence, sequence by sequence, each in frame order."""
+    return [FramePair(s, r, t) for s, n in enumerate(lengths) for r, t in sample_pairs(n, gap, stride, max_pairs)]
 
 
-def schedule(lengths: list[int], gap: int = 10, stride: int = 1, max_pairs: Optional[int] = None,
-             order: str = "sequential") -> list[FramePair]:
-    """The whole online pass over several sequences, each in frame order.
+class PairSchedule:
+    """Which pairs optimiser step k trains on (see the module docstring)."""
 
-    order "sequential": one sequence after the other (the paper). "interleaved": round-robin, one
-    pair of each sequence in turn, so the network does not drift towards the last scene it saw.
-    """
-    if order not in ORDERS:
-        raise ConfigError(f"pair schedule: order must be one of {list(ORDERS)}, got {order!r}")
-    per_seq = [[FramePair(s, r, t) for r, t in sample_pairs(n, gap, stride, max_pairs)] for s, n in enumerate(lengths)]
-    if order == "sequential":
-        return [p for pairs in per_seq for p in pairs]
-    longest = max((len(p) for p in per_seq), default=0)
-    return [pairs[i] for i in range(longest) for pairs in per_seq if i < len(pairs)]
+    def __init__(self, pairs: list[FramePair], schedule: str = "shuffled", pairs_per_step: int = 4,
+                 epochs: float = 1.0, steps: Optional[int] = None, seed: int = 0) -> None:
+        if schedule not in ("shuffled", "paper"):
+            raise ConfigError(f"pair schedule must be shuffled|paper, got {schedule!r}")
+        if pairs_per_step < 1:
+            raise ConfigError(f"pairs_per_step must be >= 1, got {pairs_per_step}")
+        self.pairs = list(pairs)
+        self.schedule = schedule
+        self.pairs_per_step = pairs_per_step
+        self.seed = seed
+        n = len(self.pairs)
+        if schedule == "paper":
+            self.n_steps = math.ceil(n / pairs_per_step) if n else 0
+        else:
+            self.n_steps = int(steps) if steps is not None else (math.ceil(epochs * n / pairs_per_step) if n else 0)
+        self._perms: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return self.n_steps
+
+    def _epoch_order(self, epoch: int) -> np.ndarray:
+        if epoch not in self._perms:
+            rng = np.random.default_rng([self.seed, epoch, 0x5EED])
+            self._perms = {epoch: rng.permutation(len(self.pairs))}
+        return self._perms[epoch]
+
+    def step(self, k: int) -> list[FramePair]:
+        """The pairs of step k (0-based)."""
+        if not 0 <= k < self.n_steps:
+            raise IndexError(f"step {k} outside the schedule's {self.n_steps} steps")
+        P, n = self.pairs_per_step, len(self.pairs)
+        if self.schedule == "paper":
+            return self.pairs[k * P:(k + 1) * P]
+        out = []
+        for j in range(k * P, (k + 1) * P):
+            epoch, pos = divmod(j, n)
+            out.append(self.pairs[int(self._epoch_order(epoch)[pos])])
+        return out
+
+    def sequences_before(self, k: int) -> set[int]:
+        """The sequences whose pairs appear in steps 0 .. k-1."""
+        return {p.sequence for i in range(min(k, self.n_steps)) for p in self.step(i)}

@@ -77,15 +77,25 @@ class PairPoses:
 
 
 class GTPairPoses(PairPoses):
-    """Ground-truth relative poses."""
+    """Ground-truth relative poses; with `ate_m` > 0 the ground truth with drift and noise scaled to
+    that ATE (mvss_geo.trajectory_noise: the pose-error sweep of `mvss compare`)."""
 
     name = "gt"
+
+    def __init__(self, ate_m: float = 0.0, seed: int = 0) -> None:
+        super().__init__()
+        self.ate_m = float(ate_m)
+        self.seed = int(seed)
 
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
         gt = sequence.gt_poses
         if gt is None:
             raise DataError(f"{sequence.name or sequence.path}: --pose gt needs ground-truth poses, the sequence has none")
         valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1)
+        if self.ate_m > 0 and valid.all():
+            from mvss_geo.trajectory_noise import perturb_trajectory
+
+            gt = perturb_trajectory(gt, self.ate_m, seed=self.seed * 1009 + seq_index)
         self.trajectories[seq_index] = Trajectory(gt, sequence.timestamps, valid,
                                                   ["" if v else "no gt pose" for v in valid], sequence.frame_names)
 
@@ -192,9 +202,11 @@ def _accepted_options(name: str) -> str:
 def build_pair_poses(name: str, check: str = "trajectory", options: Optional[dict] = None, **kwargs) -> PairPoses:
     """The provider for `--pose NAME`."""
     if name == "gt":
-        if options:
-            raise ConfigError(f"--pose gt takes no pose options, got {sorted(options)}")
-        return GTPairPoses()
+        unknown = sorted(set(options or {}) - {"ate_m", "seed"})
+        if unknown:
+            raise ConfigError(f"--pose gt: unknown pose option(s) {unknown}; known: ate_m (drift + noise of this "
+                              f"ATE, metres), seed")
+        return GTPairPoses(**(options or {}))
     if name == "sfm":
         from adapt.mvss.sfm import SfMPairPoses
 

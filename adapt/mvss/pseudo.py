@@ -1,18 +1,10 @@
-"""Label-free alternatives and clean-ups of the pseudo-labels: geometric pseudo-labels and the table-plane prior.
+"""Geometry of a view for the pseudo-labels: the geometric segmentation of its depth and its table plane.
 
-`geometric_pseudo_labels` replaces the network's clusters by the purely geometric
-segmentation of the view's own depth (RANSAC table plane removed, the rest split
-into 3D-connected components, `mvss_geo.geometric_segmenter`); everything else of
-MVSS (reprojection, association, losses) is unchanged. Not in the paper: it is the
-classical-geometry variant's label-free teacher, measured in docs/adaptation.md.
-
-The pretrained network splits the (textured) table of the target domain into
-several clusters; only the largest becomes background, the other table pieces
-are treated as objects, are associated across views and reinforced by the
-losses (measured: Overlap P falls). With `table_prior`, the dominant plane of
-each view's depth is fitted by RANSAC (`mvss_geo.geometric_segmenter`), and a
-pseudo-label segment with most of its pixels on (within `plane_dist_m`) or below
-the plane becomes background. Geometry only, no labels.
+`geometric_pseudo_labels` is the purely geometric segmentation of a view's own depth (RANSAC table
+plane removed, the rest split into 3D-connected components, `mvss_geo.geometric_segmenter`): the
+classical-geometry variant's label-free teacher. `plane_height` and `plane_share` give the height of
+every pixel above the view's dominant (table) plane and how much of the view that plane covers; the
+trainer ignores raised background (objects a teacher missed) and scales the background term with them.
 """
 from __future__ import annotations
 
@@ -73,50 +65,13 @@ def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, 
 def plane_height(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
                  seed: int = 0) -> Optional[np.ndarray]:
     """H x W signed distance of every pixel's point to the view's dominant (RANSAC) plane, camera side
-    positive, NaN without depth; None when no plane can be fitted. Fit once per view and hand it to
-    `table_prior` and `plane_share`."""
+    positive, NaN without depth; None when no plane can be fitted. Fit once per view."""
     xyz = backproject(depth_m, K)
     valid = depth_m > 0
     plane = fit_plane(xyz[valid], plane_dist_m, seed=seed)
     if plane is None:
         return None
     return np.where(valid, xyz @ plane[:3] + plane[3], np.nan)
-
-
-def table_prior(labels: np.ndarray, depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
-                max_share: float = 0.5, seed: int = 0, objects_to_background: bool = True,
-                ignore_background_above_m: float = 0.0, ignore_both_sides: bool = False,
-                height: Optional[np.ndarray] = None) -> np.ndarray:
-    """H x W labels cleaned with the dominant (table) plane of the view's depth.
-
-    objects_to_background: every segment lying mostly on/below the plane is set to 0.
-    ignore_background_above_m: > 0: background pixels higher than this above the plane (objects the
-        clustering missed, merged into the table) become -1 (ignored), so that the background the
-        losses see is the table itself.
-    ignore_both_sides: also ignore the background that far *below* the plane (behind it, seen from the
-        camera: the floor under a table, a room behind a counter), so the background the losses see is
-        the plane alone.
-    height: `plane_height(depth_m, K, plane_dist_m, seed)` if already computed.
-    """
-    if height is None:
-        height = plane_height(depth_m, K, plane_dist_m, seed)
-    if height is None:
-        return labels
-    valid = np.isfinite(height)
-    with np.errstate(invalid="ignore"):
-        on_plane = valid & (height <= plane_dist_m)
-        far = np.abs(height) if ignore_both_sides else height
-        raised = valid & (far > ignore_background_above_m)
-    out = labels.copy()
-    if objects_to_background and (labels > 0).any():
-        n = int(labels.max()) + 1
-        total = np.bincount(labels[labels > 0], minlength=n)
-        flat = np.bincount(labels[(labels > 0) & on_plane], minlength=n)
-        share = np.where(total > 0, flat / np.maximum(total, 1), 0.0)
-        out[(labels > 0) & (share[np.maximum(labels, 0)] > max_share)] = 0
-    if ignore_background_above_m > 0:
-        out[(out == 0) & raised] = -1
-    return out
 
 
 def plane_share(height: Optional[np.ndarray], plane_dist_m: float = 0.012) -> float:

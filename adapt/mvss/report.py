@@ -35,11 +35,22 @@ def overlay_indices(sequence, n: int = 3) -> list[int]:
     return [int(i) for i in np.linspace(0, len(sequence) - 1, n).round()] if n > 1 else [0]
 
 
-def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optional[list] = None) -> list[str]:
-    """For `n` frames spread over `sequence`: image | ground truth | [before |] prediction, one PNG each.
+def captioned(tile: np.ndarray, text: str) -> np.ndarray:
+    """The tile with a black caption bar above it (white text, scaled to the tile's width)."""
+    import cv2
+
+    h = max(14, tile.shape[1] // 16)
+    bar = np.zeros((h, tile.shape[1], 3), np.uint8)
+    cv2.putText(bar, text, (4, h - 4), cv2.FONT_HERSHEY_SIMPLEX, h / 30.0, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.concatenate([bar, tile], axis=0)
+
+
+def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optional[list] = None,
+                   names: tuple[str, str] = ("before", "after")) -> list[str]:
+    """For `n` frames spread over `sequence`: RGB | ground truth | [before |] prediction, captioned, one PNG each.
 
     `before`: predictions of the same frames by another network (e.g. the pretrained one), shown
-    before this segmenter's.
+    before this segmenter's; `names`: the captions of those two tiles.
     """
     idx = overlay_indices(sequence, n)
     frames = [sequence[i] for i in idx]
@@ -47,7 +58,10 @@ def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optio
     paths = []
     for k, (i, f, p) in enumerate(zip(idx, frames, preds)):
         gt = f.labels if f.labels is not None else np.zeros_like(p)
-        tiles = [f.rgb, overlay(f.rgb, gt)] + ([overlay(f.rgb, before[k])] if before is not None else []) + [overlay(f.rgb, p)]
+        tiles = [captioned(f.rgb, "RGB"), captioned(overlay(f.rgb, gt), "ground truth")]
+        if before is not None:
+            tiles.append(captioned(overlay(f.rgb, before[k]), names[0]))
+        tiles.append(captioned(overlay(f.rgb, p), names[1] if before is not None else "prediction"))
         path = Path(out_dir) / f"{sequence.name}_{i:04d}.png"
         atomic_imwrite(path, np.concatenate(tiles, axis=1))
         paths.append(str(path))
@@ -141,6 +155,45 @@ def plot_curve(rows: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+def f_vs_ate_rows(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(sweep rows: ground truth + controlled error, sorted by ATE; real pose-source rows) of a report."""
+    sweep = sorted([r for r in rows if r["name"] == "mvss-gt" or "-ate" in r["name"]], key=lambda r: r["ate_m"] or 0)
+    real = [r for r in rows if r["name"].startswith("mvss-") and r["name"] != "mvss-gt" and "-ate" not in r["name"]
+            and r.get("ate_m") is not None and not any(x in r["name"] for x in ("-gap", "-nodense", "-paper"))]
+    return sweep, real
+
+
+def plot_f_vs_ate(rows: list[dict], path: Path) -> None:
+    """Overlap F (adapted and held-out scenes) against the ATE of the poses the adaptation used: the
+    controlled-error sweep as curves, every real pose source as a labelled point, pretrained and
+    supervised levels as lines."""
+    sweep, real = f_vs_ate_rows(rows)
+    if len(sweep) < 2:
+        return
+    plt = _plt()
+    by = {r["name"]: r for r in rows}
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for split, colour in (("adapted_scenes", "tab:blue"), ("heldout_scenes", "tab:orange")):
+        x = [max(100 * (r["ate_m"] or 0), 0.05) for r in sweep]
+        ax.plot(x, [r[split]["overlap_f"] for r in sweep], "o-", color=colour,
+                label=f"gt + drift/noise, {split.split('_')[0]} scenes")
+        for r in real:
+            ax.plot(max(100 * r["ate_m"], 0.05), r[split]["overlap_f"], "*", ms=11, color=colour)
+            if split == "adapted_scenes":
+                ax.annotate(r["name"][len("mvss-"):], (max(100 * r["ate_m"], 0.05), r[split]["overlap_f"]),
+                            textcoords="offset points", xytext=(5, 5), fontsize=8)
+        for name, ls in (("pretrained", ":"), ("supervised", "--")):
+            if name in by:
+                ax.axhline(by[name][split]["overlap_f"], color=colour, lw=0.8, ls=ls)
+    ax.set_xscale("log")
+    ax.set_xlabel("ATE RMSE of the poses used (cm; gt shown at 0.05)")
+    ax.set_ylabel("Overlap F (%)")
+    ax.set_title("Segmentation F against pose error (dotted: pretrained, dashed: supervised)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
 def _save(fig, path: Path) -> None:
     import io
 
@@ -177,6 +230,7 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
     gap_rows = [r for r in rows if r["name"] == f"mvss-{default_pose}" or r["name"].startswith(f"mvss-{default_pose}-gap")]
     plot_gap_sweep(gap_rows, out_dir / "gap_sweep.png")
     plot_curve(rows, out_dir / "curve.png")
+    plot_f_vs_ate(rows, out_dir / "f_vs_ate.png")
     cfg = report["config"]
     t = report["targets"]
     md = ["# MVSS comparison on the synthetic target benchmark", ""]
@@ -193,17 +247,26 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         for r in sorted(gap_rows, key=lambda r: r["adapt_config"]["gap"]):
             s = r["heldout_scenes"]
             md.append(f"| {r['adapt_config']['gap']} | " + " | ".join(f"{s[k]:.1f}" for k in KEYS) + " |")
+    sweep, real = f_vs_ate_rows(rows)
+    if len(sweep) >= 2:
+        md += ["", "## Segmentation F against pose error (`f_vs_ate.png`)", "",
+               "| poses | ATE (cm) | adapted Overlap F | adapted Boundary F | held-out Overlap F | held-out Boundary F |",
+               "|---|---|---|---|---|---|"]
+        for r in sorted(sweep + real, key=lambda r: r["ate_m"] or 0):
+            a, h = r["adapted_scenes"], r["heldout_scenes"]
+            md.append(f"| {r['name'][len('mvss-'):]} | {100 * (r['ate_m'] or 0):.2f} | {a['overlap_f']:.1f} | "
+                      f"{a['boundary_f']:.1f} | {h['overlap_f']:.1f} | {h['boundary_f']:.1f} |")
     curve_row = next((r for r in rows if r.get("curve")), None)
     if curve_row:
         by = {r["name"]: r for r in rows}
         pre, sup = by.get("pretrained"), by.get("supervised")
         gap = (sup["heldout_scenes"]["overlap_f"] - pre["heldout_scenes"]["overlap_f"]) if pre and sup else None
         md += ["", f"## Learning curve ({curve_row['name']}, held-out scenes during the one pass)", "",
-               "| adapted scenes | pairs | Overlap F | Boundary F | gap recovered |", "|---|---|---|---|---|"]
+               "| share of the run (scenes) | steps | Overlap F | Boundary F | gap recovered |", "|---|---|---|---|---|"]
         for p in curve_row["curve"]:
             h = p["heldout_scenes"]
             rec = f"{100 * (h['overlap_f'] - pre['heldout_scenes']['overlap_f']) / gap:.0f} %" if gap else ""
-            md.append(f"| {p['scenes']} | {p['pairs']} | {h['overlap_f']:.1f} | {h['boundary_f']:.1f} | {rec} |")
+            md.append(f"| {p['scenes']} | {p['steps']} | {h['overlap_f']:.1f} | {h['boundary_f']:.1f} | {rec} |")
     if report.get("ate_only"):
         md += ["", "## Pose sources on the adapted scenes (tracking only)", "",
                "| pose source | ATE RMSE (cm) | reliable frames | ms / frame |", "|---|---|---|---|"]
@@ -216,16 +279,16 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
         tt = t.get(split, {})
         rec = tt.get("overlap_f_gap_recovered")
         md.append(f"- {split.replace('_', ' ')}: Overlap-F gap recovered "
-                  f"{'n/a' if rec is None else f'{100 * rec:.0f} %'} (target >= 75 %); "
+                  f"{'n/a' if rec is None else f'{100 * rec:.0f} %'}; "
                   f"Overlap F change {tt.get('overlap_f_change', float('nan')):+.1f}; "
                   f"Boundary F change {tt.get('boundary_f_change', float('nan')):+.1f}; "
-                  f"{default_pose} minus gt poses {tt.get('geometric_minus_gt_overlap_f', float('nan')):+.1f} F points "
-                  "(target within 1.5)")
+                  f"{default_pose} minus gt poses {tt.get('geometric_minus_gt_overlap_f', float('nan')):+.1f} F points")
     if "pairs_per_second" in t:
         md.append(f"- speed ({default_pose}, end to end incl. tracking): {t['pairs_per_second']:.2f} pairs/s; "
                   "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in t["seconds_by_stage"].items()))
         md.append(f"- peak memory of the compare process: {t['peak_rss_mb']:.0f} MB")
     md += ["", "Plots: `f_per_row.png`, `ate_per_pose.png`, `gap_sweep.png`" + (", `curve.png`" if curve_row else "")
+           + (", `f_vs_ate.png`" if len(sweep) >= 2 else "")
            + "; overlays (image | gt | [pretrained |] this row, on the first held-out scene): "
            "`overlays/ROW/`.", ""]
     paths["md"] = str(atomic_write_text(out_dir / "report.md", "\n".join(md)))

@@ -1,26 +1,25 @@
-"""The MVSS online adaptation pass (paper Fig. 2, section III).
+"""The MVSS adaptation (paper Fig. 2, section III) with a shuffled mini-batch recipe.
 
-One step, for the pair (r, t = r + gap) of a sequence:
-  1. pose        T_t_r from the pose provider; a pair that fails its check is skipped (counted);
-  2. forward     embeddings of both views (one batch of 2, with gradient);
-  3. clustering  pseudo-labels: mean shift of the (detached) embeddings of each view (or of an EMA
-                 "mean teacher" copy of the network, `ema_teacher`), optionally cleaned with the
-                 table plane (`table_prior`, `background_ignore_above_m`);
-  4. association reprojection + IoU + Hungarian (mvss_geo.association): pairs, ignore masks;
-  5. losses      10 L_intra + 0.3 L_mvss + 0.3 L_dense (+ 10 L_pose for sfm), each switchable off,
-                 (+ w_intra_background * L_intra on the background alone, scaled down for views that
-                 are mostly not table, `background_intra_full_share`; not in the paper);
-  6. step        Adam (then the teacher update, if any).
+Before the first step every sequence is prepared once: the pose source tracks it, each frame becomes
+a network-size view (colour, points, valid depth, the dominant plane's height map), and the
+pseudo-labels that do not depend on the network being trained are computed (a frozen teacher's
+clusters, the geometric segments, or both fused over the whole video in 3D: `adapt.mvss.pseudo_labels`).
 
-The pseudo-labels come from the same forward pass as the trained embeddings:
-the network is kept in eval mode during adaptation (GroupNorm in the small
-network does not care; BatchNorm in "ucn" keeps its running statistics, as a
-batch of two would ruin them), so a separate no-grad pass would give exactly the
-same embeddings at twice the cost (with `ema_teacher` the pseudo-labels come from the teacher's
-own no-grad pass).
+One optimiser step takes `pairs_per_step` frame pairs (r, t = r + gap) from the schedule
+(`adapt.mvss.pairs`), and for each pair whose pose is valid:
+  1. forward      embeddings of every view of the step in one batch (with gradient);
+  2. pseudo-labels from the cache, or the current network's / an EMA teacher's clusters;
+  3. association  reprojection + IoU + Hungarian (mvss_geo.association): object pairs, ignore masks;
+  4. losses       10 L_intra + 0.3 L_mvss + 0.3 L_dense (+ 10 L_pose for sfm) (+ L_intra on the
+                  background alone, scaled down for views that are mostly not table), averaged over pairs;
+then one Adam step at the step's learning rate (linear warm-up, cosine decay) and the teacher update.
 
-Determinism: every random draw (clustering seeds, loss pixel samples) is seeded
-from (config.seed, step), so a run resumed from a checkpoint repeats the
+The network runs in training mode for the loss pass (as the published code; the small network has
+GroupNorm only, so its output does not depend on the mode; BatchNorm in "ucn" then uses the statistics
+of the step's 2 x pairs_per_step images). Teachers and evaluation run in eval mode.
+
+Determinism: every random draw (pair order, clustering seeds, loss pixel samples) is seeded from
+(config.seed, step) or (config.seed, frame), so a run resumed from a checkpoint repeats the
 uninterrupted run exactly.
 """
 from __future__ import annotations
@@ -29,6 +28,7 @@ import contextlib
 import copy
 import json
 import logging
+import math
 import resource
 import time
 from dataclasses import dataclass, field
@@ -40,41 +40,47 @@ import torch
 
 from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.clustering import mean_shift_cluster
-from adapt.losses import inter_cluster_loss, intra_cluster_loss
+from adapt.losses import intra_cluster_loss
 from adapt.mvss.config import AdaptConfig
 from adapt.mvss.losses import dense_loss, mvss_loss
-from adapt.mvss.pairs import FramePair, schedule
+from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs
 from adapt.mvss.poses import PairPoses, build_pair_poses
-from adapt.preprocess import frame_to_tensors
+from adapt.mvss.pseudo import plane_share
+from adapt.mvss.views import View, prepare_views
 from adapt.segmenter import Segmenter
 from mvss_geo.association import associate
-from mvss_geo.errors import ConfigError
+from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.frame import RGBDSequence
 from mvss_geo.io_utils import atomic_write_json, atomic_write_text
 
 log = logging.getLogger(__name__)
 
-STAGES = ("pose", "forward", "clustering", "association", "losses", "step")
+STAGES = ("prepare", "pose", "forward", "pseudo_labels", "association", "losses", "step")
 CHECKPOINT = "checkpoint.pt"
+RUN_LOG = "log.jsonl"
 #: pairs over which the pseudo-label object count is averaged (start, and running), and the share of the
 #: start's count below which a collapse is reported
-OBJECTS_WINDOW = 100  # about two 54-pair scenes: one scene with few objects is not a collapse
+OBJECTS_WINDOW = 100
 COLLAPSE_RATIO = 0.5
-RUN_LOG = "log.jsonl"
+
+
+class NothingTrainedError(DataError):
+    """An adaptation in which no pair could be trained (no valid pose, no matched object, no depth)."""
 
 
 @dataclass
 class AdaptResult:
-    """Summary of a pass. `seconds` is per stage; `pairs_per_second` counts every scheduled pair."""
+    """Summary of a run. `seconds` is per stage; `pairs_per_second` counts every scheduled pair."""
 
     steps: int = 0
+    pairs: int = 0
     trained: int = 0
     skipped_pose: int = 0
     skipped_no_match: int = 0
     matched_total: int = 0
-    objects_early_sum: float = 0.0   # pseudo-label objects per view over the first OBJECTS_WINDOW associated pairs
+    objects_early_sum: float = 0.0
     objects_early_n: int = 0
-    objects_recent: float = 0.0      # running mean over about the last OBJECTS_WINDOW pairs
+    objects_recent: float = 0.0
     collapse_warned: bool = False
     seconds: dict = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     wall_seconds: float = 0.0
@@ -85,11 +91,11 @@ class AdaptResult:
 
     @property
     def pairs_per_second(self) -> float:
-        return self.steps / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+        return self.pairs / self.wall_seconds if self.wall_seconds > 0 else float("nan")
 
     def as_dict(self) -> dict:
         return {
-            "steps": self.steps, "trained": self.trained, "skipped_pose": self.skipped_pose,
+            "steps": self.steps, "pairs": self.pairs, "trained": self.trained, "skipped_pose": self.skipped_pose,
             "skipped_no_match": self.skipped_no_match, "matched_total": self.matched_total,
             "mean_matched": self.matched_total / self.trained if self.trained else 0.0,
             "objects_per_view_early": self.objects_early_sum / self.objects_early_n if self.objects_early_n else None,
@@ -99,6 +105,9 @@ class AdaptResult:
             "pairs_per_second": self.pairs_per_second, "peak_rss_mb": self.peak_rss_mb,
             "out_dir": str(self.out_dir) if self.out_dir else None,
         }
+
+    _COUNTERS = ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total",
+                 "objects_early_sum", "objects_early_n", "objects_recent", "collapse_warned", "wall_seconds")
 
 
 class _Timer:
@@ -122,8 +131,18 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def learning_rate(config: AdaptConfig, step: int, n_steps: int) -> float:
+    """Linear warm-up over `warmup_steps`, then cosine decay from lr to lr * lr_final_fraction."""
+    if config.warmup_steps and step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    span = max(1, n_steps - config.warmup_steps)
+    t = min(1.0, (step - config.warmup_steps) / span)
+    f = config.lr_final_fraction
+    return config.lr * (f + (1 - f) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
 class MVSSTrainer:
-    """Holds the network, optimiser and pose provider of one adaptation run; `train_pair` is one step."""
+    """The network, optimiser, teacher, pose provider and prepared views of one adaptation run."""
 
     def __init__(self, segmenter: Segmenter, config: AdaptConfig, poses: Optional[PairPoses] = None) -> None:
         self.segmenter = segmenter
@@ -141,127 +160,175 @@ class MVSSTrainer:
             groups.append({"params": pose_params, "lr": config.pose_lr or config.lr})
         self.optimizer = torch.optim.Adam(groups, lr=config.lr, betas=tuple(config.betas),
                                           weight_decay=config.weight_decay)
-        self.network.eval()  # see the module docstring
-        self.teacher = None
-        if config.ema_teacher > 0:
+        self.teacher: Optional[torch.nn.Module] = None
+        if config.teacher in ("frozen", "ema"):
             self.teacher = copy.deepcopy(self.network).eval()
             for p in self.teacher.parameters():
                 p.requires_grad_(False)
+        self.replay = None
+        if config.replay_images > 0:
+            from adapt.mvss.replay import Replay
+
+            self.replay = Replay(config.replay_scenes, 4, self.size, config.seed)
+        self.views: dict[tuple[int, int], View] = {}
+        self.cached_labels: dict[tuple[int, int], np.ndarray] = {}
+        self.labels_round = -1
         self.step_index = 0
         self.result = AdaptResult()
 
-    # ------------------------------------------------------------ one step
+    # ------------------------------------------------------------ preparation
     def _seed(self, *extra: int) -> int:
         s = self.config.seed * 1_000_003 + self.step_index
         for e in extra:
             s = s * 31 + e
         return s % (2**63 - 1)
 
-    def train_pair(self, pair: FramePair, sequence: RGBDSequence, frames: tuple, tensors: tuple) -> dict:
-        """One MVSS step on (frame_r, frame_t) with their network tensors; returns the log record."""
+    def prepare(self, sequences: Sequence[RGBDSequence], plan: PairSchedule, cache_dir: Optional[Path],
+                progress: bool = False) -> None:
+        """Track every sequence and build the network-size view of every frame a pair uses."""
+        used: dict[int, set[int]] = {}
+        for p in plan.pairs:
+            used.setdefault(p.sequence, set()).update((p.r, p.t))
+        timer = _Timer(self.result.seconds)
+        for s in sorted(used):
+            with timer("pose"):
+                self.poses.prepare(s, sequences[s], cache_dir)
+            with timer("prepare"):
+                self.views.update(prepare_views(sequences[s], s, sorted(used[s]), self.size, self.config.seed,
+                                                progress=progress))
+
+    def round_of(self, step: int, n_steps: int) -> int:
+        """The fusion round a step belongs to (the map is rebuilt at the start of each round)."""
+        rounds = self.config.fusion_rounds if self.config.pseudo_labels == "fused" else 1
+        return min(rounds - 1, step * rounds // max(1, n_steps))
+
+    def refresh_labels(self, sequences: Sequence[RGBDSequence], round_index: int,
+                       cache_dir: Optional[Path] = None) -> None:
+        """(Re)compute the cached pseudo-labels for `round_index` (read back from cache_dir when saved)."""
+        from adapt.mvss import pseudo_labels as pl
+
+        cfg = self.config
+        if round_index == self.labels_round or not pl.is_cached(cfg):
+            return
+        path = Path(cache_dir) / f"pseudo_labels_round{round_index}.npz" if cache_dir is not None else None
+        if path is not None and path.is_file():
+            self.cached_labels = pl.load_labels(path)
+        else:
+            with _Timer(self.result.seconds)("pseudo_labels"):
+                net = self.teacher if (round_index == 0 and self.teacher is not None) else self.network
+                self.cached_labels = pl.compute_labels(cfg, self.views, net, self.segmenter.clustering, self.poses,
+                                                       sequences)
+            if path is not None:
+                pl.save_labels(path, self.cached_labels)
+        self.labels_round = round_index
+
+    # ------------------------------------------------------------ one step
+    def train_step(self, pairs: list[FramePair], sequences: Sequence[RGBDSequence], n_steps: int) -> dict:
+        """One optimiser step over `pairs`; returns the log record."""
+        from adapt.mvss import pseudo_labels as pl
+
         cfg = self.config
         timer = _Timer(self.result.seconds)
-        rec = {"step": self.step_index, "sequence": pair.sequence, "r": pair.r, "t": pair.t}
-        frame_r, frame_t = frames
-        x_r, x_t = tensors
-        with timer("pose"):
-            pp = self.poses.pair(pair.sequence, sequence, pair.r, pair.t, frame_r, frame_t)
-        rec["pose_valid"] = bool(pp.valid)
-        losses: dict[str, float] = {}
-        total = None
-        pose_l = None
-        if cfg.w_pose > 0 and self.poses.parameters():
-            with timer("losses"):
-                pose_l = self.poses.pose_loss(frame_r, frame_t)
-        if not pp.valid:
-            self.result.skipped_pose += 1
-            rec["skipped"] = f"pose: {pp.reason}"
-            if pose_l is not None:
-                total = cfg.w_pose * pose_l
-                losses["pose"] = float(pose_l.detach())
-        else:
-            with timer("forward"):
-                rgb, xyz = torch.stack([x_r["rgb"], x_t["rgb"]]), torch.stack([x_r["xyz"], x_t["xyz"]])
-                emb = self.network(rgb, xyz)
-                if self.teacher is not None:
-                    with torch.no_grad():
-                        emb_pl = self.teacher(rgb, xyz)
-                else:
-                    emb_pl = emb
-            with timer("clustering"):
-                if cfg.pseudo_labels == "oracle":
-                    if any("labels" not in x for x in (x_r, x_t)):
-                        raise ConfigError(f"pseudo_labels 'oracle' needs ground-truth labels; frames "
-                                          f"{frame_r.name!r}/{frame_t.name!r} have none")
-                    lab = [x["labels"].numpy() for x in (x_r, x_t)]
-                elif cfg.pseudo_labels == "geometric":
-                    from adapt.mvss.pseudo import geometric_pseudo_labels
-
-                    lab = [geometric_pseudo_labels(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
-                           for i, x in enumerate((x_r, x_t))]
-                else:
-                    opts = {**self.segmenter.clustering.to_dict(), **cfg.pseudo_label_clustering}
-                    opts.pop("seed", None)
-                    lab = [mean_shift_cluster(emb_pl[i].detach(), x["valid"], seed=self._seed(i), **opts).numpy()
-                           for i, x in enumerate((x_r, x_t))]
-                # the dominant plane of each view, fitted once for the table prior and the background weight
-                heights = None
-                if cfg.table_prior or cfg.background_ignore_above_m > 0 or (
-                        cfg.w_intra_background > 0 and cfg.background_intra_full_share > 0):
-                    from adapt.mvss.pseudo import plane_height
-
-                    heights = [plane_height(x["xyz"][2].numpy(), x["K"], seed=self._seed(i) % 2**31)
-                               for i, x in enumerate((x_r, x_t))]
-                if cfg.table_prior or cfg.background_ignore_above_m > 0:
-                    from adapt.mvss.pseudo import table_prior
-
-                    lab = [table_prior(lb, x["xyz"][2].numpy(), x["K"], objects_to_background=cfg.table_prior,
-                                       ignore_background_above_m=cfg.background_ignore_above_m,
-                                       ignore_both_sides=cfg.background_ignore_both_sides, height=h)
-                           if h is not None else lb
-                           for lb, x, h in zip(lab, (x_r, x_t), heights)]
-            with timer("association"):
-                depth_r, depth_t = x_r["xyz"][2].numpy(), x_t["xyz"][2].numpy()
-                assoc = associate(lab[0], lab[1], depth_r, depth_t, x_r["K"], pp.T_t_r,
-                                  iou_threshold=cfg.iou_threshold, direction=cfg.iou_direction)
-            rec.update(objects_r=int(len(assoc.ids_r)), objects_t=int(len(assoc.ids_t)), matched=assoc.n_matched)
-            self._watch_objects(0.5 * (len(assoc.ids_r) + len(assoc.ids_t)))
-            if assoc.n_matched == 0:
-                self.result.skipped_no_match += 1
-                rec["skipped"] = "no matched objects"
-                if pose_l is not None:
-                    total = cfg.w_pose * pose_l
-                    losses["pose"] = float(pose_l.detach())
+        rec: dict = {"step": self.step_index, "lr": learning_rate(cfg, self.step_index, n_steps), "pairs": []}
+        needs_frames = bool(self.poses.parameters()) or getattr(self.poses, "check", "") == "fb"
+        valid_pairs, pose_losses = [], []
+        for p in pairs:
+            frames = (sequences[p.sequence][p.r], sequences[p.sequence][p.t]) if needs_frames else (None, None)
+            with timer("pose"):
+                pp = self.poses.pair(p.sequence, sequences[p.sequence], p.r, p.t, *frames)
+            prec = {"sequence": p.sequence, "r": p.r, "t": p.t}
+            if cfg.w_pose > 0 and self.poses.parameters():
+                with timer("losses"):
+                    pose_losses.append(self.poses.pose_loss(*frames))
+            if not pp.valid:
+                self.result.skipped_pose += 1
+                prec["skipped"] = f"pose: {pp.reason}"
             else:
+                valid_pairs.append((p, pp, prec))
+            rec["pairs"].append(prec)
+        terms: list[dict] = []
+        if valid_pairs:
+            keys = sorted({(p.sequence, i) for p, _, _ in valid_pairs for i in (p.r, p.t)})
+            slot = {k: j for j, k in enumerate(keys)}
+            with timer("forward"):
+                rgb = torch.stack([self.views[k].rgb for k in keys])
+                xyz = torch.stack([self.views[k].xyz for k in keys])
+                self.network.train()
+                if pl.is_cached(cfg):   # losses at the network's last internal resolution (labels subsampled)
+                    emb, stride = self.network.forward_strided(rgb, xyz)
+                else:                   # the student's own clusters need the full-size embeddings
+                    emb, stride = self.network(rgb, xyz), 1
+            with timer("pseudo_labels"):
+                labels = self._step_labels(keys, emb)
+            for p, pp, prec in valid_pairs:
+                kr, kt = (p.sequence, p.r), (p.sequence, p.t)
+                vr, vt = self.views[kr], self.views[kt]
+                with timer("association"):
+                    assoc = associate(labels[kr], labels[kt], vr.depth, vt.depth, vr.K, pp.T_t_r,
+                                      iou_threshold=cfg.iou_threshold, direction=cfg.iou_direction)
+                prec.update(objects_r=int(len(assoc.ids_r)), objects_t=int(len(assoc.ids_t)), matched=assoc.n_matched)
+                self._watch_objects(0.5 * (len(assoc.ids_r) + len(assoc.ids_t)))
+                if assoc.n_matched == 0:
+                    self.result.skipped_no_match += 1
+                    prec["skipped"] = "no matched objects"
+                    continue
                 with timer("losses"):
                     bg_scale = 1.0
                     if cfg.w_intra_background > 0 and cfg.background_intra_full_share > 0:
-                        from adapt.mvss.pseudo import plane_share
-
-                        share = np.mean([plane_share(h) for h in heights])
-                        bg_scale = min(1.0, float(share) / cfg.background_intra_full_share)
-                        rec["plane_share"] = round(float(share), 4)
-                    total, losses = self._losses(emb, assoc, pose_l, bg_scale)
+                        share = 0.5 * (plane_share(vr.height) + plane_share(vt.height))
+                        bg_scale = min(1.0, share / cfg.background_intra_full_share)
+                        prec["plane_share"] = round(float(share), 4)
+                    pair_emb = emb[[slot[kr], slot[kt]]]
+                    terms.append(self._losses(pair_emb, assoc.labels_r[::stride, ::stride],
+                                              assoc.labels_t[::stride, ::stride], bg_scale, len(terms)))
                 self.result.trained += 1
                 self.result.matched_total += assoc.n_matched
+        total, losses = self._combine(terms, pose_losses)
+        if self.replay is not None and total is not None:
+            with timer("losses"):
+                replay = self.replay.loss(self.network, self.step_index, cfg.replay_images)
+            total = total + cfg.replay_weight * replay
+            losses["replay"] = float(replay.detach())
         if total is not None and total.requires_grad:
             with timer("step"):
+                for g in self.optimizer.param_groups[:1]:
+                    g["lr"] = rec["lr"]
+                if len(self.optimizer.param_groups) > 1:
+                    self.optimizer.param_groups[1]["lr"] = (cfg.pose_lr or cfg.lr) * rec["lr"] / cfg.lr
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
                 self.optimizer.step()
-                if self.teacher is not None:
-                    self._update_teacher()
+                self._update_teacher()
         rec["losses"] = losses
         rec["total"] = float(total.detach()) if total is not None else None
-        rec["skipped_pose_so_far"] = self.result.skipped_pose
         rec["seconds"] = {k: round(v, 4) for k, v in timer.step.items()}
         self.step_index += 1
         self.result.steps += 1
+        self.result.pairs += len(pairs)
         return rec
+
+    def _step_labels(self, keys: list[tuple[int, int]], emb: torch.Tensor) -> dict[tuple[int, int], np.ndarray]:
+        """Pseudo-labels of the step's views: cached ones, or clusters of the student / EMA teacher."""
+        from adapt.mvss import pseudo_labels as pl
+
+        cfg = self.config
+        if pl.is_cached(cfg):
+            return {k: self.cached_labels[k] for k in keys}
+        if cfg.teacher == "ema":
+            with torch.no_grad():
+                emb = self.teacher(torch.stack([self.views[k].rgb for k in keys]),
+                                   torch.stack([self.views[k].xyz for k in keys]))
+        opts = {**self.segmenter.clustering.to_dict()}
+        opts.pop("seed", None)
+        out = {}
+        for j, k in enumerate(keys):
+            lab = mean_shift_cluster(emb[j].detach(), self.views[k].valid, seed=self._seed(k[0], k[1]), **opts).numpy()
+            out[k] = pl.ignore_raised_background(lab, self.views[k].height, cfg.background_ignore_above_m)
+        return out
 
     def _watch_objects(self, n: float) -> None:
         """Warn (once) when the pseudo-labels hold far fewer objects than at the start: the self-training
-        collapse of long passes (docs/adaptation.md, "Long passes"), which lowers F while the loss falls."""
+        collapse (fewer, larger clusters make the contrastive loss easy while F falls)."""
         r = self.result
         if r.objects_early_n < OBJECTS_WINDOW:
             r.objects_early_sum += n
@@ -273,51 +340,61 @@ class MVSSTrainer:
         if not r.collapse_warned and early > 0 and r.objects_recent < COLLAPSE_RATIO * early:
             r.collapse_warned = True
             log.warning("adapt: step %d: the pseudo-labels now hold %.1f objects per view against %.1f over the first "
-                        "%d pairs; the network may be collapsing (merging objects). Consider ema_teacher=1 (a "
-                        "frozen teacher) for long passes (docs/adaptation.md)", self.step_index, r.objects_recent,
-                        early, OBJECTS_WINDOW)
+                        "%d pairs; the network may be collapsing (merging objects); a frozen teacher "
+                        "(teacher='frozen') avoids this", self.step_index, r.objects_recent, early, OBJECTS_WINDOW)
 
     @torch.no_grad()
     def _update_teacher(self) -> None:
-        """teacher <- m * teacher + (1 - m) * network, parameters and buffers (mean teacher)."""
-        m = self.config.ema_teacher
-        if m >= 1.0:  # frozen teacher
+        """EMA teacher: teacher <- m * teacher + (1 - m) * network (parameters and buffers)."""
+        if self.config.teacher != "ema":
             return
+        m = self.config.ema_momentum
         for t, s in zip(self.teacher.state_dict().values(), self.network.state_dict().values()):
             if t.dtype.is_floating_point:
                 t.mul_(m).add_(s.detach(), alpha=1.0 - m)
             else:
                 t.copy_(s)
 
-    def _losses(self, emb: torch.Tensor, assoc, pose_l, bg_scale: float = 1.0) -> tuple[torch.Tensor, dict]:
+    def _losses(self, emb: torch.Tensor, labels_r: np.ndarray, labels_t: np.ndarray, bg_scale: float,
+                pair_index: int) -> dict[str, tuple[float, torch.Tensor]]:
+        """The weighted loss terms of one associated pair; emb is 2xCxHxW (reference, target), the labels
+        are the association's at the same resolution."""
         cfg = self.config
-        lab_r = torch.from_numpy(assoc.labels_r).long()
-        lab_t = torch.from_numpy(assoc.labels_t).long()
-        gen = torch.Generator().manual_seed(self._seed(7))
+        lab_r = torch.from_numpy(np.ascontiguousarray(labels_r)).long()
+        lab_t = torch.from_numpy(np.ascontiguousarray(labels_t)).long()
+        gen = torch.Generator().manual_seed(self._seed(7, pair_index))
         terms: dict[str, tuple[float, torch.Tensor]] = {}
         if cfg.w_intra > 0:
             terms["intra"] = (cfg.w_intra, intra_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.intra_alpha,
                                                               cfg.intra_pixels, generator=gen))
         if cfg.w_intra_background > 0:
             bg_only = torch.stack([torch.where(lab_r > 0, -1, lab_r), torch.where(lab_t > 0, -1, lab_t)])
-            terms["intra_bg"] = (cfg.w_intra_background * bg_scale, intra_cluster_loss(emb, bg_only, cfg.intra_alpha,
-                                                                             cfg.intra_pixels, generator=gen))
-        if cfg.w_inter > 0:
-            terms["inter"] = (cfg.w_inter, inter_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.inter_delta,
-                                                              cfg.intra_pixels, generator=gen))
+            terms["intra_bg"] = (cfg.w_intra_background * bg_scale,
+                                 intra_cluster_loss(emb, bg_only, cfg.intra_alpha, cfg.intra_pixels, generator=gen))
         if cfg.w_mvss > 0:
-            terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau, cfg.mvss_background_pair))
+            terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau))
         if cfg.w_dense > 0:
             terms["dense"] = (cfg.w_dense, dense_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau, cfg.dense_anchors,
                                                       cfg.dense_negatives, cfg.dense_hard_threshold, gen,
-                                                      cfg.dense_per_anchor_negatives,
-                                                      cfg.dense_background_anchors))
-        if pose_l is not None:
-            terms["pose"] = (cfg.w_pose, pose_l)
-        if not terms:
+                                                      background_anchors=cfg.dense_background_anchors))
+        if not terms and not (cfg.w_pose > 0 and self.poses.parameters()):
             raise ConfigError("adapt: every loss weight is 0, nothing to train")
-        total = sum(w * l for w, l in terms.values())
-        return total, {k: float(l.detach()) for k, (_, l) in terms.items()}
+        return terms
+
+    def _combine(self, terms: list[dict], pose_losses: list) -> tuple[Optional[torch.Tensor], dict]:
+        """Mean over the trained pairs of their weighted sums (+ w_pose x the mean pose loss)."""
+        total = None
+        losses: dict[str, float] = {}
+        if terms:
+            total = sum(sum(w * l for w, l in t.values()) for t in terms) / len(terms)
+            for name in terms[0]:
+                losses[name] = float(np.mean([float(t[name][1].detach()) for t in terms if name in t]))
+        pose_losses = [p for p in pose_losses if p is not None]
+        if pose_losses:
+            pose = torch.stack(pose_losses).mean()
+            total = self.config.w_pose * pose if total is None else total + self.config.w_pose * pose
+            losses["pose"] = float(pose.detach())
+        return total, losses
 
     # -------------------------------------------------------- resume state
     def training_state(self, done: bool = False) -> dict:
@@ -326,19 +403,10 @@ class MVSSTrainer:
             "step": self.step_index, "done": done, "optimizer": self.optimizer.state_dict(),
             "poses": self.poses.state_dict(), "config": self.config.to_dict(),
             "teacher": self.teacher.state_dict() if self.teacher is not None else None,
-            "counters": {"steps": r.steps, "trained": r.trained, "skipped_pose": r.skipped_pose,
-                         "skipped_no_match": r.skipped_no_match, "matched_total": r.matched_total,
-                         "objects_early_sum": r.objects_early_sum, "objects_early_n": r.objects_early_n,
-                         "objects_recent": r.objects_recent, "collapse_warned": r.collapse_warned,
-                         "seconds": dict(r.seconds), "wall_seconds": r.wall_seconds},
+            "counters": {**{k: getattr(r, k) for k in AdaptResult._COUNTERS}, "seconds": dict(r.seconds)},
         }
 
     def load_training_state(self, state: dict) -> None:
-        mine, theirs = self.config.to_dict(), dict(state.get("config") or {})
-        diff = sorted(k for k in mine if k != "checkpoint_every" and mine.get(k) != theirs.get(k))
-        if diff:
-            raise ConfigError(f"adapt: cannot resume, the checkpoint was made with other options: "
-                              f"{ {k: (theirs.get(k), mine.get(k)) for k in diff} } (checkpoint, now)")
         self.optimizer.load_state_dict(state["optimizer"])
         self.poses.load_state_dict(state.get("poses") or {})
         if self.teacher is not None:
@@ -348,7 +416,17 @@ class MVSSTrainer:
             setattr(self.result, k, v)
 
 
-# ------------------------------------------------------------------ the pass
+def check_resumable(state: dict, config: AdaptConfig, path: Path) -> None:
+    """Refuse to resume a checkpoint made with other options (nothing is written before this check)."""
+    mine, theirs = config.to_dict(), dict(state.get("config") or {})
+    diff = sorted(k for k in mine if k != "checkpoint_every" and mine.get(k) != theirs.get(k))
+    if diff:
+        raise ConfigError(f"adapt: cannot resume {path}: it was made with other options "
+                          f"{ {k: (theirs.get(k), mine.get(k)) for k in diff} } (checkpoint, now); use another "
+                          f"output folder or start over")
+
+
+# ------------------------------------------------------------------ the run
 def adapt(
     sequences: Sequence[RGBDSequence],
     segmenter: Segmenter,
@@ -360,44 +438,50 @@ def adapt(
     meta: Optional[dict] = None,
     trajectory_dir: Optional[Path] = None,
 ) -> AdaptResult:
-    """Adapt `segmenter` (its network is trained in place) by one online MVSS pass over `sequences`.
+    """Adapt `segmenter` (its network is trained in place) on `sequences` without labels.
 
     Args:
-        out_dir: where the run log (log.jsonl), config.json, trajectories, checkpoint.pt
-            (every `config.checkpoint_every` steps and at the end; loadable with
+        out_dir: where the run log (log.jsonl), config.json, trajectories, cached pseudo-labels,
+            checkpoint.pt (every `config.checkpoint_every` steps and at the end; loadable with
             `adapt.checkpoint.load_segmenter`) and summary.json go. None: nothing is written.
         resume: continue from out_dir/checkpoint.pt when it exists (same options required).
-        stop_after: stop after this many steps of this call (tests of interruption).
-        trajectory_dir: where tracked trajectories are cached (default: out_dir); runs on the same
-            sequences with the same pose source can share it.
-    Returns:
-        AdaptResult with counts, time by stage and peak memory.
+        stop_after: stop after this many steps of this call (interruption tests, learning curves).
+        trajectory_dir: where tracked trajectories are cached (default: out_dir).
+    Raises:
+        NothingTrainedError: no pair was trained (every pose invalid, no matched object, no depth).
     """
     config = config or AdaptConfig()
-    trainer = MVSSTrainer(segmenter, config)
-    plan = schedule([len(s) for s in sequences], config.gap, config.stride, config.max_pairs_per_sequence,
-                    config.order)
-    if not plan:
+    plan = PairSchedule(all_pairs([len(s) for s in sequences], config.gap, config.stride,
+                                  config.max_pairs_per_sequence),
+                        config.schedule, config.pairs_per_step, config.epochs, config.steps, config.seed)
+    if len(plan) == 0:
         raise ConfigError(f"adapt: no frame pair with gap {config.gap} in sequences of lengths "
                           f"{[len(s) for s in sequences]}")
     out_dir = Path(out_dir) if out_dir is not None else None
     ckpt_path = out_dir / CHECKPOINT if out_dir else None
     log_path = out_dir / RUN_LOG if out_dir else None
+    ckpt = None
+    if ckpt_path is not None and resume and ckpt_path.is_file():
+        ckpt = read_checkpoint(ckpt_path)
+        if ckpt.get("training"):
+            check_resumable(ckpt["training"], config, ckpt_path)
+    trainer = MVSSTrainer(segmenter, config)
+    t_start = time.perf_counter()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out_dir / "config.json", config.to_dict())
-        if resume and ckpt_path.is_file():
-            ckpt = read_checkpoint(ckpt_path)
-            if ckpt.get("training"):
-                segmenter.network.load_state_dict(ckpt["state_dict"])
-                trainer.load_training_state(ckpt["training"])
-                log.info("resuming %s at step %d of %d", ckpt_path, trainer.step_index, len(plan))
+        if ckpt is not None and ckpt.get("training"):
+            segmenter.network.load_state_dict(ckpt["state_dict"])
+            trainer.load_training_state(ckpt["training"])
+            log.info("resuming %s at step %d of %d", ckpt_path, trainer.step_index, len(plan))
         _truncate_log(log_path, trainer.step_index)
+    wall_before = trainer.result.wall_seconds
+    trainer.prepare(sequences, plan, trajectory_dir or out_dir, progress)
+    _check_pairs_have_poses(trainer, plan, sequences)
 
     def save(done: bool) -> None:
         if ckpt_path is None:
             return
-        # a resumed run's speed counts every call's time, as its step counters do
         trainer.result.wall_seconds = wall_before + time.perf_counter() - t_start
         save_checkpoint(ckpt_path, segmenter.network, segmenter.size, segmenter.clustering,
                         training=trainer.training_state(done), meta={**(meta or {}), "kind": "mvss-adapted"})
@@ -406,42 +490,21 @@ def adapt(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(plan), initial=trainer.step_index, desc="adapt", unit="pair")
-    t_start = time.perf_counter()
-    wall_before = trainer.result.wall_seconds
-    cache: dict[tuple[int, int], tuple] = {}
-    prepared: set[int] = set()
-    # a resumed pass also reports the trajectories of the scenes finished before it (tracked ones come from
-    # the cache; sfm's one-time pretraining is in its restored state)
-    for i in sorted({p.sequence for p in plan[:trainer.step_index]}):
-        with _Timer(trainer.result.seconds)("pose"):
-            trainer.poses.prepare(i, sequences[i], trajectory_dir or out_dir)
-        prepared.add(i)
+        bar = tqdm(total=len(plan), initial=trainer.step_index, desc="adapt", unit="step")
     done_here = 0
-    for pair in plan[trainer.step_index:]:
+    while trainer.step_index < len(plan):
         if stop_after is not None and done_here >= stop_after:
             break
-        seq = sequences[pair.sequence]
-        if pair.sequence not in prepared:
-            with _Timer(trainer.result.seconds)("pose"):
-                trainer.poses.prepare(pair.sequence, seq, trajectory_dir or out_dir)
-            prepared.add(pair.sequence)
-        for k in [k for k in cache if k[0] != pair.sequence or k[1] < pair.r]:
-            del cache[k]
-        items = []
-        for i in (pair.r, pair.t):
-            if (pair.sequence, i) not in cache:
-                frame = seq[i]
-                cache[(pair.sequence, i)] = (frame, frame_to_tensors(frame, trainer.size))
-            items.append(cache[(pair.sequence, i)])
-        rec = trainer.train_pair(pair, seq, (items[0][0], items[1][0]), (items[0][1], items[1][1]))
+        k = trainer.step_index
+        trainer.refresh_labels(sequences, trainer.round_of(k, len(plan)), out_dir)
+        rec = trainer.train_step(plan.step(k), sequences, len(plan))
         done_here += 1
         if log_path is not None:
             with open(log_path, "a", encoding="utf-8") as fh:
                 fh.write(json.dumps(rec) + "\n")
         if bar is not None:
             bar.set_postfix(loss=f"{rec['total']:.3f}" if rec["total"] is not None else "-",
-                            matched=rec.get("matched", "-"), skipped=trainer.result.skipped_pose)
+                            trained=trainer.result.trained, skipped=trainer.result.skipped_pose)
             bar.update(1)
         every = config.checkpoint_every
         if every and trainer.step_index % every == 0 and trainer.step_index < len(plan):
@@ -458,8 +521,31 @@ def adapt(
     res.poses = trainer.poses
     if out_dir is not None:
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": finished,
-                                                     "pairs_scheduled": len(plan)})
+                                                     "steps_scheduled": len(plan)})
+    if finished and res.trained == 0:
+        raise NothingTrainedError(
+            f"adapt: no pair was trained in {res.pairs} pairs: {res.skipped_pose} failed the pose check, "
+            f"{res.skipped_no_match} had no matched object (no valid depth or no segment seen in both views)")
     return res
+
+
+def _check_pairs_have_poses(trainer: MVSSTrainer, plan: PairSchedule, sequences) -> None:
+    """Tracked and ground-truth poses are known before training: stop early, with the reason, when no
+    pair has a valid pose; otherwise log how many pairs will be skipped."""
+    if trainer.poses.parameters() or getattr(trainer.poses, "check", "") == "fb":
+        return
+    bad: dict[str, int] = {}
+    for p in plan.pairs:
+        pp = trainer.poses.pair(p.sequence, sequences[p.sequence], p.r, p.t, None, None)
+        if not pp.valid:
+            bad[pp.reason or "invalid"] = bad.get(pp.reason or "invalid", 0) + 1
+    n_bad = sum(bad.values())
+    if n_bad == len(plan.pairs):
+        reasons = "; ".join(f"{n} x {r}" for r, n in sorted(bad.items(), key=lambda x: -x[1])[:3])
+        raise NothingTrainedError(f"adapt: none of the {len(plan.pairs)} pairs has a reliable pose "
+                                  f"(pose source {trainer.config.pose!r}: {reasons})")
+    if n_bad:
+        log.warning("adapt: %d of %d pairs have no reliable pose and will be skipped", n_bad, len(plan.pairs))
 
 
 def _truncate_log(path: Path, step: int) -> None:

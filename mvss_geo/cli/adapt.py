@@ -1,91 +1,75 @@
-"""`mvss adapt SEQUENCE... --pose NAME --weights CKPT --out DIR`: one online MVSS pass, no labels used."""
+"""`mvss adapt SEQUENCE... --pose NAME --weights CKPT --out DIR`: MVSS adaptation on the sequences, no labels used."""
 from __future__ import annotations
 
 import argparse
 
-POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "sfm")
+POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "fusion", "sfm")
 
 
 def add_adapt_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by `adapt`, `compare` and `demo` (the AdaptConfig knobs)."""
-    g = p.add_argument_group("adaptation")
-    g.add_argument("--pose", default="posegraph", help=f"pose source: {' | '.join(POSES)} (or any odometry backend)")
-    g.add_argument("--pose-check", choices=("trajectory", "fb"), default="trajectory",
-                   help="pair validity: the trajectory's own flags, or the paper's forward-backward re-registration")
+    """Options shared by `adapt`, `compare` and `demo` (the AdaptConfig knobs; defaults: AdaptConfig's)."""
+    g = p.add_argument_group("adaptation (defaults: the measured recipe, docs/adaptation.md)")
+    g.add_argument("--pose", default=None, help=f"pose source: {' | '.join(POSES)} (or any odometry backend); "
+                                                "default posegraph")
+    g.add_argument("--pose-check", choices=("trajectory", "fb"), default=None,
+                   help="pair validity: the trajectory's own flags (default), or the paper's forward-backward "
+                        "re-registration")
     g.add_argument("-o", "--pose-option", action="append", default=[], metavar="KEY=VALUE",
                    help="option of the pose source (AdaptConfig.pose_options), repeatable; values parsed as JSON "
                         "(int, float, true/false, lists), else text, as `odometry run -o`. E.g. --pose sfm "
-                        "-o weights=pose.pt -o pretrain_steps=300, or --pose rgbd -o downsample=2; "
-                        "an unknown key is an error naming it")
-    g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
-    g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
-    g.add_argument("--order", choices=("sequential", "interleaved"), default="sequential",  # adapt.mvss.pairs.ORDERS
-                   help="several sequences: one after the other (paper) or one pair of each in turn")
+                        "-o weights=pose.pt -o pretrain_steps=300; an unknown key is an error naming it")
+    g.add_argument("--schedule", choices=("shuffled", "paper"), default=None,
+                   help="shuffled (default): the pairs of all sequences reshuffled every epoch, --pairs-per-step "
+                        "pairs per step, warm-up + cosine learning rate, frozen teacher; paper: the paper's single "
+                        "online pass (one pair per step in video order, the network's own clusters, lr 1e-5, "
+                        "the paper's losses)")
+    g.add_argument("--pairs-per-step", type=int, default=None, help="frame pairs per optimiser step (default 4)")
+    g.add_argument("--epochs", type=float, default=None, help="passes over all pairs (default 4)")
+    g.add_argument("--steps", type=int, default=None, help="optimiser steps (overrides --epochs)")
+    g.add_argument("--gap", type=int, default=None, help="frames between reference and target (default 10)")
+    g.add_argument("--stride", type=int, default=None, help="frames between successive reference frames (default 1)")
     g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
-    g.add_argument("--lr", type=float, default=None, help="Adam learning rate; if omitted: AdaptConfig.lr")
+    g.add_argument("--lr", type=float, default=None, help="peak Adam learning rate (default 1e-4)")
+    g.add_argument("--pseudo-labels", choices=("network", "geometric", "fused", "oracle"), default=None,
+                   help="fused (default): the teacher's clusters and the geometric segments fused over the video "
+                        "in 3D; network: the teacher's clusters of each view (paper); geometric: table plane + 3D "
+                        "clustering of each view's depth; oracle: the ground-truth labels (a diagnostic ceiling, "
+                        "not self-supervised)")
+    g.add_argument("--teacher", choices=("frozen", "ema", "student"), default=None,
+                   help="network behind the pseudo-labels: frozen (default: as before adapting), ema (mean "
+                        "teacher), student (the network being trained, as the paper)")
     g.add_argument("--no-mvss", action="store_true", help="ablation: drop L_mvss")
     g.add_argument("--no-dense", action="store_true", help="ablation: drop L_dense")
     g.add_argument("--no-intra", action="store_true", help="ablation: drop L_intra")
-    g.add_argument("--inter", type=float, default=None, metavar="W",
-                   help="add UCN's inter-cluster loss on the associated pseudo-labels with weight W (paper: off)")
-    g.add_argument("--iou-direction", choices=("both", "rt", "tr", "min"), default="both",
-                   help="IoU of the association: both directions (paper) or r->t only (published code)")
-    g.add_argument("--pl-merge-dist", type=float, default=None,
-                   help="mean-shift merge distance for the pseudo-labels only (default: the checkpoint's)")
-    g.add_argument("--table-prior", action="store_true",
-                   help="pseudo-label segments lying mostly on the dominant (table) plane become background")
-    g.add_argument("--pseudo-labels", choices=("network", "geometric", "oracle"), default="network",
-                   help="pseudo-labels of each view: the network's own mean-shift clusters (paper) or the "
-                        "geometric segmentation of its depth (table plane + 3D clustering; not in the paper); oracle = "
-                        "the ground-truth labels, a diagnostic ceiling that is not self-supervised")
-    g.add_argument("--paper-losses", action="store_true",
-                   help="the paper's losses exactly: no background intra term, no background anchors in L_dense, "
-                        "no ignoring of raised background (this repository's defaults add them: docs/adaptation.md)")
-    g.add_argument("--background-intra", type=float, default=None, metavar="W",
-                   help="weight of the extra intra-cluster loss on the background pixels (default 10, scaled by "
-                        "min(1, table share / 0.8) per pair: --adapt-option background_intra_full_share=0 keeps it "
-                        "constant; 0 = off)")
-    g.add_argument("--background-ignore-above", type=float, default=None, metavar="M",
-                   help="pseudo-label background pixels more than M metres above the table plane are ignored "
-                        "(default 0.02; 0 = off)")
-    g.add_argument("--ema-teacher", type=float, default=None, metavar="MOMENTUM",
-                   help="pseudo-labels from an EMA copy of the network with this momentum (off by default)")
+    g.add_argument("--iou-direction", choices=("both", "rt", "tr", "min"), default=None,
+                   help="IoU of the association: both directions (paper, default) or r->t only (published code)")
+    g.add_argument("--paper", action="store_true",
+                   help="the paper's method exactly (AdaptConfig.paper(): --schedule paper with the paper's losses)")
     g.add_argument("--adapt-option", action="append", default=[], metavar="KEY=VALUE",
                    help="any other AdaptConfig option (JSON values), repeatable, applied last, e.g. "
-                        "--adapt-option background_ignore_both_sides=true; an unknown key is an error")
+                        "--adapt-option fusion_rounds=2; an unknown key is an error naming the known ones")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
 
 
+#: command-line flag -> AdaptConfig field, for the flags whose value is copied as given
+_DIRECT = {"pose": "pose", "pose_check": "pose_check", "schedule": "schedule", "pairs_per_step": "pairs_per_step",
+           "epochs": "epochs", "steps": "steps", "gap": "gap", "stride": "stride",
+           "max_pairs": "max_pairs_per_sequence", "lr": "lr", "pseudo_labels": "pseudo_labels",
+           "teacher": "teacher", "iou_direction": "iou_direction", "seed": "seed"}
+
+
 def config_from_args(args: argparse.Namespace, **extra):
-    from adapt.mvss.config import AdaptConfig
+    """The AdaptConfig of parsed options: AdaptConfig's defaults (or the paper's with --paper), then the flags."""
+    from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
 
-    kw = dict(pose=args.pose, pose_check=args.pose_check, gap=args.gap, stride=args.stride,
-              max_pairs_per_sequence=args.max_pairs, order=args.order, iou_direction=args.iou_direction, seed=args.seed)
-    if args.lr is not None:
-        kw["lr"] = args.lr
-    if args.no_mvss:
-        kw["w_mvss"] = 0.0
-    if args.no_dense:
-        kw["w_dense"] = 0.0
-    if args.no_intra:
-        kw["w_intra"] = 0.0
-    if getattr(args, "inter", None) is not None:
-        kw["w_inter"] = args.inter
-    if getattr(args, "table_prior", False):
-        kw["table_prior"] = True
-    if getattr(args, "pseudo_labels", "network") != "network":
-        kw["pseudo_labels"] = args.pseudo_labels
-    if getattr(args, "pl_merge_dist", None) is not None:
-        kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
-    if getattr(args, "paper_losses", False):
-        from adapt.mvss.config import PAPER_OVERRIDES
-
-        kw.update(PAPER_OVERRIDES)
-    for flag, key in (("background_intra", "w_intra_background"), ("background_ignore_above", "background_ignore_above_m"),
-                      ("ema_teacher", "ema_teacher")):
+    kw = dict(PAPER_OVERRIDES) if getattr(args, "paper", False) else {}
+    for flag, key in _DIRECT.items():
         if getattr(args, flag, None) is not None:
             kw[key] = getattr(args, flag)
+    for flag, key in (("no_mvss", "w_mvss"), ("no_dense", "w_dense"), ("no_intra", "w_intra")):
+        if getattr(args, flag, False):
+            kw[key] = 0.0
     if getattr(args, "pose_option", None):
         from mvss_geo.command_line import parse_key_values
 
@@ -95,7 +79,7 @@ def config_from_args(args: argparse.Namespace, **extra):
 
         kw.update(parse_key_values(args.adapt_option, "--adapt-option"))
     kw.update(extra)
-    return AdaptConfig.from_dict(kw)
+    return AdaptConfig.from_dict({**AdaptConfig().to_dict(), **kw})
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -133,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume, progress=not args.no_progress,
                 meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs], "weights": args.weights})
     d = res.as_dict()
-    print(f"pairs {d['steps']}: trained {d['trained']}, skipped (pose check) {d['skipped_pose']}, "
+    print(f"steps {d['steps']} over {d['pairs']} pairs: trained {d['trained']}, skipped (pose check) {d['skipped_pose']}, "
           f"no match {d['skipped_no_match']}, mean matched objects {d['mean_matched']:.2f}")
     print(f"{d['pairs_per_second']:.2f} pairs/s, peak memory {d['peak_rss_mb']:.0f} MB; seconds by stage: "
           + ", ".join(f"{k} {v:.1f}" for k, v in d["seconds_by_stage"].items()))

@@ -35,16 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gap", type=int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
     p.add_argument("--lr", type=float, default=None, help="adaptation learning rate; if omitted: AdaptConfig.lr")
-    p.add_argument("--table-prior", action="store_true", help="table-plane prior on the pseudo-labels of every MVSS row")
-    p.add_argument("--pseudo-labels", choices=("network", "geometric", "oracle"), default="network",
-                   help="pseudo-labels of every MVSS row: the network's clusters (paper), geometric ones, or "
-                        "the ground truth (oracle: a diagnostic ceiling, not self-supervised)")
-    p.add_argument("--pl-merge-dist", type=float, default=None,
-                   help="mean-shift merge distance of the pseudo-labels of every MVSS row (evaluation keeps the checkpoint's)")
+    p.add_argument("--pseudo-labels", choices=("network", "geometric", "fused", "oracle"), default=None,
+                   help="pseudo-labels of every MVSS row (default: AdaptConfig's, fused); oracle = the ground "
+                        "truth, a diagnostic ceiling of the recipe, not self-supervised")
     p.add_argument("--adapt-option", action="append", default=[], metavar="KEY=VALUE",
                    help="any AdaptConfig option for every MVSS row (JSON values), repeatable, e.g. "
-                        "--adapt-option ema_teacher=0.9 or --adapt-option w_intra_background=5; the paper row keeps "
-                        "the paper's losses")
+                        "--adapt-option epochs=2 or --adapt-option teacher=ema; the paper row keeps the paper's recipe")
     p.add_argument("--weights", default=None, help="pretrained checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-weights", default=None, help="supervised checkpoint; if omitted: the shipped one")
     p.add_argument("--supervised-steps", type=int, default=0,
@@ -80,12 +76,8 @@ def build_config(args: argparse.Namespace):
         adapt_kw["lr"] = args.lr
     if args.gap is not None:
         adapt_kw["gap"] = args.gap
-    if args.table_prior:
-        adapt_kw["table_prior"] = True
-    if args.pseudo_labels != "network":
+    if args.pseudo_labels is not None:
         adapt_kw["pseudo_labels"] = args.pseudo_labels
-    if args.pl_merge_dist is not None:
-        adapt_kw["pseudo_label_clustering"] = {"merge_dist": args.pl_merge_dist}
     if args.max_pairs is not None:
         adapt_kw["max_pairs_per_sequence"] = args.max_pairs
     if args.adapt_option:

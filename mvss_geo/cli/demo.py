@@ -1,4 +1,4 @@
-"""`mvss demo`: render a small synthetic target scene, track it, adapt the shipped network in one pass, report."""
+"""`mvss demo`: render a small synthetic target scene, track it, adapt the shipped network on it, report."""
 from __future__ import annotations
 
 import argparse
@@ -38,5 +38,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'pretrained':14}{b['overlap_f']:>10.1f}{b['boundary_f']:>12.1f}")
     print(f"{'adapted':14}{a['overlap_f']:>10.1f}{a['boundary_f']:>12.1f}")
     print(f"{'change':14}{a['overlap_f'] - b['overlap_f']:>+10.1f}{a['boundary_f'] - b['boundary_f']:>+12.1f}")
+    sup = res.get("supervised")
+    if sup:
+        print(f"{'supervised':14}{sup['overlap_f']:>10.1f}{sup['boundary_f']:>12.1f}   (trained with target labels)")
+        gaps = [(sup[k] - b[k], a[k] - b[k]) for k in ("overlap_f", "boundary_f")]
+        print("gap to the supervised network recovered: "
+              + ", ".join(f"{name} {100 * got / gap:.0f} %" if gap > 0 else f"{name} n/a"
+                          for name, (gap, got) in zip(("Overlap F", "Boundary F"), gaps)))
     print(f"{res['run']['pairs_per_second']:.2f} pairs/s, {res['seconds']:.0f} s in all; overlays in {res['overlays_dir']}")
     return 0

@@ -1,0 +1,32 @@
+"""Replay against forgetting: a few labelled pretrain-domain images trained alongside each MVSS step.
+
+The pretrained network was trained on the synthetic `pretrain` domain with UCN's losses. Adapting it
+to one video with pseudo-labels moves it away from what it knew; replaying a small batch of that
+domain's rendered, labelled images with the same supervised losses (intra + inter, as pretraining,
+with its augmentation) at every step keeps it there. This uses labels of the *pretraining* domain only,
+never of the video adapted on. Deterministic for (seed, step).
+"""
+from __future__ import annotations
+
+import torch
+
+from adapt.losses import ucn_losses
+from adapt.train_seg import TrainConfig, batch_indices, make_batch, render_samples, step_generator
+
+
+class Replay:
+    """`scenes` x `views` pretrain-domain frames rendered once at the network size (W, H)."""
+
+    def __init__(self, scenes: int, views: int, size: tuple[int, int], seed: int = 0) -> None:
+        self.samples = render_samples("pretrain", scenes, views, seed=seed, size=size, progress=False)
+        self.seed = seed
+        self.loss_config = TrainConfig()
+
+    def loss(self, network: torch.nn.Module, step: int, images: int) -> torch.Tensor:
+        """UCN's supervised loss (intra + inter, pretraining's weights) on `images` replayed frames."""
+        c = self.loss_config
+        gen = step_generator(self.seed + 7, step)
+        batch = make_batch(self.samples, batch_indices(len(self.samples), images, self.seed, step), True, gen)
+        emb, stride = network.forward_strided(batch["rgb"], batch["xyz"])
+        intra, inter = ucn_losses(emb, batch["labels"][:, ::stride, ::stride], c.alpha, c.delta, c.max_pixels, gen)
+        return c.intra_weight * intra + c.inter_weight * inter
