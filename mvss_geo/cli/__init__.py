@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("mvss_geo.cli.compare", "paper Table I/II on the synthetic target benchmark: report with plots"),
     "demo": ("mvss_geo.cli.demo", "render a synthetic scene, track it, adapt the shipped network, print F before/after"),
     "consistency": ("mvss_geo.cli.consistency", "label-free multi-view consistency score of a network on sequences"),
+    "fuse": ("mvss_geo.cli.fuse", "fuse per-frame segments of a video into 3D instances: per-frame labels, overlays, .ply"),
 }
 
 main = make_main(
