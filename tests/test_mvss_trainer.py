@@ -302,3 +302,32 @@ def test_falling_object_count_is_reported_once(pretrained, caplog):
     assert sum("collapsing" in r.getMessage() for r in caplog.records) == 1
     d = tr.result.as_dict()
     assert d["objects_per_view_early"] == 6.0 and d["objects_per_view_recent"] < 3.0
+
+
+def test_fused_pseudo_labels_are_consistent_across_views_and_saved(scene, pretrained, tmp_path):
+    """Fused over the video in 3D: one id per object in every view (gt poses), written once per round."""
+    from adapt.mvss import pseudo_labels as pl
+
+    cfg = AdaptConfig(**{**FAST, "pseudo_labels": "fused"}, fused_segments="geometric", steps=2,
+                      fusion_options={"min_views": 2})
+    res = adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
+    assert res.trained >= 1
+    labels = pl.load_labels(tmp_path / "pseudo_labels_round0.npz")
+    assert len(labels) == len(scene)
+    # the same fused object keeps its id: its pixels in two views overlap the same ground-truth object most
+    for obj in range(1, max(int(l.max()) for l in labels.values()) + 1):
+        owners = set()
+        for i in (0, 9):
+            from adapt.preprocess import resize_nearest
+
+            gt = resize_nearest(scene[i].labels, SIZE)
+            hit = gt[labels[(0, i)] == obj]
+            if len(hit) > 20:
+                owners.add(int(np.bincount(hit).argmax()))
+        assert len(owners) <= 1
+    # two rounds: the map is rebuilt from the adapted network half-way (a second file)
+    two = cfg.replace(fusion_rounds=2, fused_segments="both", steps=2)
+    adapt([scene], _segmenter(pretrained), two, out_dir=tmp_path / "two")
+    assert (tmp_path / "two" / "pseudo_labels_round1.npz").is_file()
+    with pytest.raises(ConfigError, match="fused_segments"):
+        AdaptConfig(fused_segments="all")
