@@ -2,6 +2,8 @@
 
 Each subcommand module defines `add_arguments(parser)` and `run(args) -> int`;
 heavy imports (torch, open3d) happen inside `run`, so `--help` stays fast.
+A module may also define `OUTPUTS = {dest: "file" | "folder"}`: those paths are checked
+(`check_output_path`) before `run` starts, so a bad path fails in a line, not after the work.
 This is the one place that turns MvssError into an exit code.
 """
 from __future__ import annotations
@@ -9,8 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
-from typing import Callable, Iterable
+from pathlib import Path
+from typing import Callable, Iterable, Optional
 
 
 def make_main(prog: str, description: str, commands: dict[str, tuple[str, str]]) -> Callable[[list[str] | None], int]:
@@ -38,7 +42,9 @@ def make_main(prog: str, description: str, commands: dict[str, tuple[str, str]])
             parser.print_help()
             return 2
         try:
-            return int(importlib.import_module(args._module).run(args) or 0)
+            module = importlib.import_module(args._module)
+            check_outputs(args, getattr(module, "OUTPUTS", {}))
+            return int(module.run(args) or 0)
         except MvssError as exc:
             print(f"{prog} {args.command}: error: {exc}", file=sys.stderr)
             return 1
@@ -69,3 +75,131 @@ def parse_key_values(items: Iterable[str] | None, flag: str = "option") -> dict:
         except ValueError:
             out[key.strip()] = value
     return out
+
+
+# ------------------------------------------------------------------ output paths
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_output_path(path: str | os.PathLike, kind: str, flag: str = "--out") -> Path:
+    """Check that `path` can be written as a `kind` ("file" or "folder") before any work starts.
+
+    A file must not be an existing folder, a folder not an existing file; the nearest existing
+    folder on the way (the path itself for an existing folder) must be writable; no part of
+    the way may be a file.
+
+    Raises:
+        ConfigError: one line naming the flag, the path and the problem.
+    """
+    from mvss_geo.errors import ConfigError
+
+    if kind not in ("file", "folder"):
+        raise ValueError(f"kind must be 'file' or 'folder', got {kind!r}")
+    path = Path(path)
+    if kind == "file" and path.name in ("", ".", ".."):
+        raise ConfigError(f"{flag} {str(path)!r}: not a file name")
+    if kind == "file" and path.is_dir():
+        raise ConfigError(f"{flag} {path}: is a folder; give a file name")
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise ConfigError(f"{flag} {path}: is a file, not a folder")
+    existing = path if path.is_dir() else path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"{flag} {path}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {path}: folder {existing} is not writable")
+    return path
+
+
+def check_outputs(args: argparse.Namespace, outputs: dict) -> None:
+    """`check_output_path` for every given `args.<dest>` of `outputs`: {dest: "file" | "folder"}, or
+    {dest: (kind, name)} where the message should say `name` (a positional argument) instead of --dest."""
+    for dest, spec in outputs.items():
+        kind, flag = spec if isinstance(spec, tuple) else (spec, _flag(dest))
+        value = getattr(args, dest, None)
+        for item in value if isinstance(value, (list, tuple)) else (value,):
+            if item is not None and item != "":
+                check_output_path(item, kind, flag)
+
+
+# -------------------------------------------------------------- option types
+def _number_type(cast: type, low: float, inclusive: bool = True, what: str = "") -> Callable[[str], float]:
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if value != value or (value < low if inclusive else value <= low):  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be {'>=' if inclusive else '>'} {low:g}, got {text}")
+        return value
+
+    parse.__name__ = what.replace(" ", "_") or cast.__name__
+    return parse
+
+
+#: argparse `type=` of counts that must be at least 1 (`--every`, `--stride`, `--max-pairs`, ...)
+positive_int = _number_type(int, 1, what="an integer >= 1")
+#: argparse `type=` of counts that may be 0 (`--start`, `--checkpoint-every`)
+nonnegative_int = _number_type(int, 0, what="an integer >= 0")
+#: argparse `type=` of quantities that must be > 0 (`--max-diff`)
+positive_float = _number_type(float, 0.0, inclusive=False, what="a number > 0")
+
+
+# ---------------------------------------------------------------- intrinsics
+INTRINSICS_HELP = ("camera intrinsics as fx,fy,cx,cy (pixels) or a JSON file with fx, fy, cx, cy "
+                   "(or x_offset, y_offset), or K (3x3); overrides what the sequence folder holds")
+
+
+def parse_intrinsics(text: str) -> "np.ndarray":  # noqa: F821 - numpy imported inside
+    """`--intrinsics` value -> 3x3 K: "fx,fy,cx,cy", or a JSON file ({"fx","fy","cx","cy"},
+    UCN's {"fx","fy","x_offset","y_offset"}, or {"K": 3x3}).
+
+    Raises:
+        ConfigError: neither four numbers nor a readable JSON file of that form (the message says which).
+    """
+    import json
+
+    import numpy as np
+
+    from mvss_geo.errors import ConfigError
+    from mvss_geo.frame import validate_intrinsics
+
+    parts = [p for p in text.replace(" ", ",").split(",") if p]
+    if len(parts) == 4:
+        try:
+            fx, fy, cx, cy = (float(p) for p in parts)
+        except ValueError:
+            raise ConfigError(f"--intrinsics {text!r}: expected fx,fy,cx,cy (four numbers) or a JSON file") from None
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        where = f"--intrinsics {text}"
+    else:
+        path = Path(text)
+        if not path.is_file():
+            raise ConfigError(f"--intrinsics {text!r}: expected fx,fy,cx,cy (four numbers) or a JSON file; "
+                              f"no such file")
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{path}: unreadable intrinsics JSON: {exc}") from None
+        try:
+            if isinstance(data, dict) and "K" in data:
+                K = np.asarray(data["K"], dtype=np.float64).reshape(3, 3)
+            else:
+                cx = data["cx"] if "cx" in data else data["x_offset"]
+                cy = data["cy"] if "cy" in data else data["y_offset"]
+                K = np.array([[float(data["fx"]), 0.0, float(cx)], [0.0, float(data["fy"]), float(cy)],
+                              [0.0, 0.0, 1.0]])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{path}: intrinsics JSON needs fx, fy, cx, cy (or x_offset, y_offset) or K (3x3); "
+                              f"{type(exc).__name__}: {exc}") from None
+        where = str(path)
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ConfigError(f"{where}: focal lengths must be > 0, got fx={K[0, 0]}, fy={K[1, 1]}")
+    return validate_intrinsics(K, where)
+
+
+def reader_options(intrinsics: Optional[str]) -> dict:
+    """Reader options (for `open_sequence`) of the `--intrinsics` flag: {"K": 3x3} or {}."""
+    return {} if not intrinsics else {"K": parse_intrinsics(intrinsics)}

@@ -2,6 +2,7 @@
 `#` comments. The same format `evo` reads (`evo_ape tum GT EST`)."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Union
 
@@ -13,21 +14,27 @@ from mvss_geo.io_utils import atomic_write_text
 
 PathLike = Union[str, Path]
 
+log = logging.getLogger(__name__)
 
-def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+
+def read_tum(path: PathLike, sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory.
 
+    Args:
+        sort: a file whose timestamps are not increasing is sorted by time (stable), with a
+            warning naming the first line out of order; False: that is a TrajectoryError.
     Returns:
-        timestamps: (N,) float64 seconds, in file order.
+        timestamps: (N,) float64 seconds, increasing.
         T_world_cam: N x 4 x 4 float64 camera-to-world poses (quaternions normalised).
     Raises:
         TrajectoryError: the file is missing, a line has not 8 numbers (file and line named),
-            or a quaternion is zero.
+            a quaternion is zero, or a timestamp repeats (both lines named: a TUM file holds
+            one pose per time, and association would match one reference pose twice).
     """
     path = Path(path)
     if not path.is_file():
         raise TrajectoryError(f"{path}: trajectory file not found")
-    rows = []
+    rows, linenos = [], []
     for lineno, line in enumerate(path.read_text().splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
@@ -40,7 +47,9 @@ def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
             rows.append([float(x) for x in parts])
         except ValueError:
             raise TrajectoryError(f"{path}:{lineno}: not a number in {line[:80]!r}") from None
+        linenos.append(lineno)
     data = np.array(rows, dtype=np.float64).reshape(-1, 8)
+    lines = np.array(linenos, dtype=np.int64)
     if not np.all(np.isfinite(data)):
         bad = int(np.flatnonzero(~np.isfinite(data).all(axis=1))[0])
         raise TrajectoryError(f"{path}: pose {bad} (data line {bad + 1}) contains NaN/inf")
@@ -48,7 +57,32 @@ def read_tum(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     if np.any(norms < 1e-9):
         bad = int(np.flatnonzero(norms < 1e-9)[0])
         raise TrajectoryError(f"{path}: pose {bad} (data line {bad + 1}) has a zero quaternion")
+    data = _in_time_order(path, data, lines, sort)
     return data[:, 0].copy(), tum_to_pose(data[:, 1:])
+
+
+def _in_time_order(path: Path, data: np.ndarray, lines: np.ndarray, sort: bool) -> np.ndarray:
+    """Rows of `data` (timestamp first) by increasing time; repeated timestamps are an error."""
+    t = data[:, 0]
+    order = np.argsort(t, kind="stable")
+    ts = t[order]
+    same = np.flatnonzero(ts[1:] == ts[:-1])
+    if same.size:
+        k = int(same[0])
+        dup = lines[order[(ts == ts[k])]]
+        raise TrajectoryError(f"{path}: timestamp {ts[k]:.6f} appears on lines {', '.join(map(str, dup[:5]))}"
+                              + (f" and {len(dup) - 5} more" if len(dup) > 5 else "")
+                              + f" ({int(same.size)} repeated timestamp(s) in all); a TUM file holds one pose per time")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        first = int(back[0]) + 1
+        msg = (f"{path}:{lines[first]}: timestamp {t[first]:.6f} is earlier than the line before it "
+               f"({lines[first - 1]}: {t[first - 1]:.6f}); {int(back.size)} step(s) back in time in all")
+        if not sort:
+            raise TrajectoryError(msg)
+        log.warning("%s: poses sorted by time", msg)
+        return data[order]
+    return data
 
 
 def format_tum(timestamps: np.ndarray, T_world_cam: np.ndarray, header: str = "") -> str:

@@ -23,11 +23,11 @@ log = logging.getLogger(__name__)
 
 
 def open_range(path: Union[str, Path], start: int = 0, end: Optional[int] = None, stride: int = 1,
-               layout: str = "auto") -> RGBDSequence:
-    """`open_sequence(path)` restricted to frames start:end:stride (positions, end exclusive)."""
+               layout: str = "auto", **options) -> RGBDSequence:
+    """`open_sequence(path, layout, **options)` restricted to frames start:end:stride (positions, end exclusive)."""
     from mvss_geo.datasets import SubsetSequence, open_sequence
 
-    seq = open_sequence(path, layout=layout)
+    seq = open_sequence(path, layout=layout, **options)
     n = len(seq)
     if stride < 1:
         raise ConfigError(f"{path}: stride must be >= 1, got {stride}")

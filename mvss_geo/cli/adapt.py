@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import argparse
 
+from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, positive_int
+
+OUTPUTS = {"out": "folder"}
 POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "sfm")
 
 
@@ -17,11 +20,11 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                         "(int, float, true/false, lists), else text, as `odometry run -o`. E.g. --pose sfm "
                         "-o weights=pose.pt -o pretrain_steps=300, or --pose rgbd -o downsample=2; "
                         "an unknown key is an error naming it")
-    g.add_argument("--gap", type=int, default=10, help="frames between reference and target")
-    g.add_argument("--stride", type=int, default=1, help="frames between successive reference frames")
+    g.add_argument("--gap", type=positive_int, default=10, help="frames between reference and target")
+    g.add_argument("--stride", type=positive_int, default=1, help="frames between successive reference frames")
     g.add_argument("--order", choices=("sequential", "interleaved"), default="sequential",  # adapt.mvss.pairs.ORDERS
                    help="several sequences: one after the other (paper) or one pair of each in turn")
-    g.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per sequence (evenly thinned)")
+    g.add_argument("--max-pairs", type=positive_int, default=None, help="at most this many pairs per sequence (evenly thinned)")
     g.add_argument("--lr", type=float, default=None, help="Adam learning rate; if omitted: AdaptConfig.lr")
     g.add_argument("--no-mvss", action="store_true", help="ablation: drop L_mvss")
     g.add_argument("--no-dense", action="store_true", help="ablation: drop L_dense")
@@ -54,7 +57,7 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                    help="any other AdaptConfig option (JSON values), repeatable, applied last, e.g. "
                         "--adapt-option background_ignore_both_sides=true; an unknown key is an error")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--threads", type=int, default=None, help="torch threads; if omitted: torch's")
+    g.add_argument("--threads", type=positive_int, default=None, help="torch threads; if omitted: torch's")
 
 
 def config_from_args(args: argparse.Namespace, **extra):
@@ -101,20 +104,37 @@ def config_from_args(args: argparse.Namespace, **extra):
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="RGB-D sequence folders (any layout open_sequence reads)")
     p.add_argument("--weights", default=None, help="segmentation checkpoint to adapt; if omitted: the shipped pretrained one")
-    p.add_argument("--out", required=True, help="output folder: checkpoint.pt, log.jsonl, config.json, summary.json")
+    p.add_argument("--out", required=True, help="output folder: checkpoint.pt, log.jsonl, config.json, summary.json, "
+                   "run.json (inputs, options, status: docs/run-folders.md)")
     p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence; if omitted: all")
-    p.add_argument("--checkpoint-every", type=int, default=50, help="steps between checkpoints (0: only at the end)")
-    p.add_argument("--no-resume", action="store_true", help="start over even if OUT has a checkpoint")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--checkpoint-every", type=nonnegative_int, default=50,
+                   help="steps between checkpoints (0: only at the end)")
+    p.add_argument("--no-resume", action="store_true",
+                   help="start over even if OUT has a checkpoint (same inputs and options only: see --overwrite)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="clear OUT first when it holds a run of other sequences, weights, frames or options")
     p.add_argument("--no-progress", action="store_true")
     add_adapt_options(p)
 
 
-def open_sequences(paths, frames: str | None):
+def open_sequences(paths, frames: str | None, intrinsics: str | None = None):
+    """The sequences of `paths` (frames START:STOP[:STEP] of each, K of --intrinsics where given)."""
+    from mvss_geo.command_line import reader_options
     from mvss_geo.datasets import SubsetSequence, open_sequence
+    from mvss_geo.errors import ConfigError
 
-    seqs = [open_sequence(p) for p in paths]
+    options = reader_options(intrinsics)
+    seqs = [open_sequence(p, **options) for p in paths]
     if frames:
-        parts = [int(x) if x else None for x in frames.split(":")]
+        try:
+            parts = [int(x) if x.strip() else None for x in frames.split(":")]
+        except ValueError:
+            parts = []
+        if not 1 <= len(parts) <= 3 or (len(parts) == 3 and parts[2] is not None and parts[2] < 1):
+            raise ConfigError(f"--frames {frames!r}: expected START:STOP[:STEP] (integers, STEP >= 1)")
+        if len(parts) == 1:
+            parts = [parts[0], None]
         seqs = [SubsetSequence(s, range(len(s))[slice(*parts)]) for s in seqs]
     return seqs
 
@@ -127,11 +147,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    seqs = open_sequences(args.sequences, args.frames)
+    seqs = open_sequences(args.sequences, args.frames, args.intrinsics)
     cfg = config_from_args(args, checkpoint_every=args.checkpoint_every)
-    seg = load_segmenter(args.weights)
-    res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume, progress=not args.no_progress,
-                meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs], "weights": args.weights})
+    manifest = claim_run_dir(args, seqs, cfg)
+    with manifest:
+        seg = load_segmenter(args.weights)
+        res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume, progress=not args.no_progress,
+                    meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs], "weights": args.weights})
+        check_trained(res, manifest, args.out)
     d = res.as_dict()
     print(f"pairs {d['steps']}: trained {d['trained']}, skipped (pose check) {d['skipped_pose']}, "
           f"no match {d['skipped_no_match']}, mean matched objects {d['mean_matched']:.2f}")
@@ -139,3 +162,30 @@ def run(args: argparse.Namespace) -> int:
           + ", ".join(f"{k} {v:.1f}" for k, v in d["seconds_by_stage"].items()))
     print(f"adapted checkpoint: {args.out}/checkpoint.pt (use it as --weights of mvss segment / eval-seg)")
     return 0
+
+
+def claim_run_dir(args: argparse.Namespace, seqs, cfg):
+    """The run manifest of OUT (mvss_geo.run_manifest), checked before the library touches the folder:
+    a folder of other sequences, weights, frames or options stops here, unchanged."""
+    from mvss_geo.cli.segment import weights_input
+    from mvss_geo.run_manifest import prepare_run_dir, sequence_fingerprint
+
+    options = cfg.to_dict()
+    every = options.pop("checkpoint_every", None)  # when checkpoints are saved, not what is trained
+    inputs = {"sequences": [sequence_fingerprint(s) for s in seqs], "frames": args.frames,
+              "weights": weights_input(args.weights)}
+    return prepare_run_dir(args.out, "mvss adapt", inputs, options, overwrite=args.overwrite,
+                           info={"checkpoint_every": every})
+
+
+def check_trained(res, manifest, out) -> None:
+    """Zero trained pairs is an error (exit 1) that says why; the manifest records it as failed."""
+    from mvss_geo.errors import DataError
+
+    if res.trained > 0:
+        return
+    msg = (f"adapt: no pair was trained: of {res.steps} pair(s), {res.skipped_pose} had no reliable pose "
+           f"(the pose check failed) and {res.skipped_no_match} no matched objects (no valid depth, or no object "
+           f"seen in both views); {out}/checkpoint.pt is not an adapted network")
+    manifest.fail(msg)
+    raise DataError(msg)

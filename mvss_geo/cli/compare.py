@@ -5,14 +5,23 @@ import argparse
 import shlex
 import sys
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"out": "folder"}
+#: CompareConfig keys that only choose which rows run: a finished row stays valid when they change
+#: (adapt.mvss.compare resumes row by row), so a rerun with other values resumes the folder
+ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "in_memory_scenes")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/)")
+    p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/, "
+                   "run.json: docs/run-folders.md)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="clear --out first when it holds a comparison of other weights or settings")
     p.add_argument("--full", action="store_true",
                    help="full form: 8+8 scenes of 256 frames at 640x480, all pose sources, all gaps (hours on 2 cores)")
     p.add_argument("--adapt-scenes", type=int, default=None, help="target scenes adapted on (reduced: 2)")
     p.add_argument("--heldout-scenes", type=int, default=None, help="held-out target scenes (reduced: 2)")
-    p.add_argument("--frames", type=int, default=None, help="frames per scene (reduced: 64)")
+    p.add_argument("--frames", type=positive_int, default=None, help="frames per scene (reduced: 64)")
     p.add_argument("--render-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="render resolution (reduced: 320 240)")
     p.add_argument("--poses", default=None, help="comma-separated pose sources of the MVSS rows (reduced: gt,posegraph)")
@@ -30,10 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--no-paper-row", action="store_true",
                    help="skip the row of MVSS as published (AdaptConfig.paper(), default pose source)")
-    p.add_argument("--eval-every", type=int, default=None, help="evaluate every N-th frame (reduced: 4)")
+    p.add_argument("--eval-every", type=positive_int, default=None, help="evaluate every N-th frame (reduced: 4)")
     p.add_argument("--eval-max-frames", type=int, default=None, help="at most this many evaluated frames per scene")
-    p.add_argument("--gap", type=int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
-    p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs per scene and run")
+    p.add_argument("--gap", type=positive_int, default=None, help="frame gap of the Table I MVSS rows; if omitted: AdaptConfig.gap, 10")
+    p.add_argument("--max-pairs", type=positive_int, default=None, help="at most this many pairs per scene and run")
     p.add_argument("--lr", type=float, default=None, help="adaptation learning rate; if omitted: AdaptConfig.lr")
     p.add_argument("--table-prior", action="store_true", help="table-plane prior on the pseudo-labels of every MVSS row")
     p.add_argument("--pseudo-labels", choices=("network", "geometric", "oracle"), default="network",
@@ -108,17 +117,37 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
+    manifest = claim_run_dir(args, cfg)
 
     def show(row: dict) -> None:
         h = row["heldout_scenes"]
         print(f"{row['name']:>28}: held-out Overlap F {h['overlap_f']:.1f}  Boundary F {h['boundary_f']:.1f}"
               + (f"  ATE {100 * row['ate_m']:.2f} cm" if row.get("ate_m") is not None else ""), flush=True)
 
-    report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
-    paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    with manifest:
+        report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
+        paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     t = report["targets"].get("heldout_scenes", {})
     rec = t.get("overlap_f_gap_recovered")
     print(f"held-out: gap recovered {'n/a' if rec is None else f'{100 * rec:.0f} %'}, "
           f"Boundary F change {t.get('boundary_f_change', float('nan')):+.1f}")
     print(f"report: {paths['md']}")
     return 0
+
+
+def claim_run_dir(args: argparse.Namespace, cfg):
+    """The run manifest of OUT (mvss_geo.run_manifest), checked before any row runs: a folder of other
+    weights or benchmark settings stops here, unchanged (the list of rows may change)."""
+    from pathlib import Path
+
+    from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS
+    from mvss_geo.run_manifest import file_input, prepare_run_dir
+
+    options = cfg.to_dict()
+    rows = {k: options.pop(k) for k in ROW_LIST_KEYS}
+    options.pop("weights")
+    options.pop("supervised_weights")
+    sup = Path(cfg.supervised_weights or SUPERVISED_WEIGHTS)
+    inputs = {"weights": file_input(cfg.weights or DEFAULT_WEIGHTS),
+              "supervised_weights": file_input(sup) if sup.is_file() else None}
+    return prepare_run_dir(args.out, "mvss compare", inputs, options, overwrite=args.overwrite, info={"rows": rows})

@@ -6,6 +6,10 @@ import math
 
 from mvss_geo.cli.adapt import add_adapt_options, config_from_args, open_sequences
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"out": "file", "adapt_out": "folder"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="RGB-D sequence folders (labels not needed)")
@@ -14,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence")
     p.add_argument("--score-poses", default="sequence",
                    help="poses used to score: 'sequence' (the sequence's own poses) or a pose backend name")
-    p.add_argument("--score-stride", type=int, default=5, help="score every N-th pair")
+    p.add_argument("--score-stride", type=positive_int, default=5, help="score every N-th pair")
     p.add_argument("--adapt-out", default=None,
                    help="also adapt the first --weights on the sequences (options below) into this folder and "
                         "score the adapted network")

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+OUTPUTS = {"out": "file"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("paths", nargs="+", metavar="DIR", help="dataset roots (scenes/...) or sequence folders")

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+OUTPUTS = {"out": "folder"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="mvss-demo", help="output folder (overlays, run log, adapted checkpoint)")

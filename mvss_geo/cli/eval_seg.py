@@ -3,6 +3,10 @@ from __future__ import annotations
 
 import argparse
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"json": "file"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("data", help="GraspNet-layout root with splits.json (e.g. written by mvss synth), "
@@ -10,11 +14,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="heldout", help="adapt, heldout, train or all (ignored for a single sequence)")
     p.add_argument("--method", choices=("net", "geometric"), default="net")
     p.add_argument("--weights", help="segmentation checkpoint (default: the shipped pretrained one)")
-    p.add_argument("--every", type=int, default=1, help="evaluate every N-th frame of each scene")
-    p.add_argument("--max-frames", type=int, help="at most this many frames per scene")
+    p.add_argument("--every", type=positive_int, default=1, help="evaluate every N-th frame of each scene")
+    p.add_argument("--max-frames", type=positive_int, help="at most this many frames per scene")
     p.add_argument("--name", help="row name in the printed table (default: method / weights)")
     p.add_argument("--json", help="write the scores (mean and per image) here")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (net)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (net)")
     p.add_argument("--cluster", action="append", default=[], metavar="KEY=VALUE",
                    help="override a mean-shift option of the checkpoint (kappa, merge_dist, min_valid_fraction, ...)")
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+OUTPUTS = {"dst": ("file", "DST")}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", help="checkpoint of mvss train-pose / pose-curve --save-last")

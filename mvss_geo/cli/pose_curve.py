@@ -6,6 +6,8 @@ from pathlib import Path
 
 from mvss_geo.cli.train_pose import add_pose_model_arguments
 
+OUTPUTS = {"out": "file", "save_last": "file"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequence", metavar="SEQUENCE", help="RGB-D sequence with ground truth (folder or synth:SEED[:FRAMES])")

@@ -12,6 +12,10 @@ import json
 import time
 from pathlib import Path
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"out": "file", "export": "file", "cache": "file"}
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -25,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", choices=("pretrain", "target"), default="pretrain")
     p.add_argument("--data", help="GraspNet-layout root to read labelled frames from (default: render on the fly)")
     p.add_argument("--split", help="split of --data (default: train for pretrain, adapt for target)")
-    p.add_argument("--every", type=int, default=1, help="use every N-th frame of each --data scene")
+    p.add_argument("--every", type=positive_int, default=1, help="use every N-th frame of each --data scene")
     p.add_argument("--scenes", type=int, default=600, help="scenes to render on the fly")
     p.add_argument("--views", type=int, default=4, help="views per rendered scene")
     p.add_argument("--data-seed", type=int, default=0, help="seed of the rendered scenes (as mvss synth --seed)")
@@ -47,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tune-on", metavar="ROOT", help="after training, pick kappa / merge distance / valid-depth share of the mean shift "
                    "by Overlap F on this labelled root (use the training domain, not the evaluation split)")
     p.add_argument("--tune-split", default="all", help="split of --tune-on")
-    p.add_argument("--tune-every", type=int, default=1, help="every N-th frame of --tune-on scenes")
+    p.add_argument("--tune-every", type=positive_int, default=1, help="every N-th frame of --tune-on scenes")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import json
 
+OUTPUTS = {"out": "folder"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", choices=("target", "pretrain"), default="target",

@@ -3,6 +3,10 @@ from __future__ import annotations
 
 import argparse
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"out": "file"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE",
@@ -19,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="constant: SfMLearner's; cosine: decayed to 0 at the last step")
     p.add_argument("--min-gap", type=int, default=1)
     p.add_argument("--max-gap", type=int, default=10, help="largest frame gap of a training pair")
-    p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of each sequence")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="use only the first N frames of each sequence")
     p.add_argument("--photometric", choices=("l1", "ssim"), default="l1", help="l1: the paper; ssim: 0.85 SSIM + 0.15 L1")
     p.add_argument("--auto-mask", action="store_true", help="Monodepth2 auto-masking of static pixels")
     p.add_argument("--no-exp", action="store_true", help="no explainability mask (plain photometric loss)")

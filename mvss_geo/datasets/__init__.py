@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import inspect
 from pathlib import Path
-from typing import Callable, Union
+from typing import Callable, Optional, Union
 
 from mvss_geo.datasets.base import FileSequence, SubsetSequence
 from mvss_geo.datasets.folder import FolderSequence, find_folder_frames
@@ -58,6 +58,26 @@ DETECTORS: list[tuple[str, Callable[[Path], bool], str]] = [
 ]
 
 
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def _colour_only(p: Path) -> Optional[str]:
+    """Name of a colour image in `p` (or its color/, rgb/, image/, frames/ subfolder) when none of
+    these folders holds a depth image, else None."""
+    folders = [p] + [p / s for s in ("color", "colour", "rgb", "image", "frames", "depth") if (p / s).is_dir()]
+    colour = None
+    for folder in folders:
+        for f in folder.iterdir():
+            if f.suffix.lower() not in _IMAGE_SUFFIXES:
+                continue
+            name = f.name.lower()
+            if "depth" in name or folder.name == "depth":
+                return None
+            if colour is None and (folder != p or any(k in name for k in ("color", "colour", "rgb", "image"))):
+                colour = str(f.relative_to(p))
+    return colour
+
+
 def detect_layout(path: Union[str, Path]) -> str:
     """Name of the layout of `path`; DataError listing what was looked for when none fits."""
     p = Path(path)
@@ -68,6 +88,10 @@ def detect_layout(path: Union[str, Path]) -> str:
     for name, test, _ in DETECTORS:
         if test(p):
             return name
+    colour = _colour_only(p)
+    if colour is not None:
+        raise DataError(f"{p}: no depth images: {colour} and others are colour images, but no depth image "
+                        f"(e.g. NNNNNN-depth.png, depth/NNNNNN.png, frame-NNNNNN.depth.png) is here")
     looked = "\n  ".join(f"{name}: {what}" for name, _, what in DETECTORS)
     raise DataError(f"{p}: no known RGB-D layout; looked for\n  {looked}")
 

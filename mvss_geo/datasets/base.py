@@ -126,6 +126,14 @@ def pair_by_number(color: dict[int, Path], depth: dict[int, Path], folder: Path)
     """Sorted frame numbers present in both maps; a colour without depth (or vice versa) is an error."""
     if not color and not depth:
         raise DataError(f"{folder}: no frames found")
+    if not depth:
+        example = next(iter(sorted(color.items())))[1]
+        raise DataError(f"{folder}: no depth images ({len(color)} colour images such as {example.name}, no depth "
+                        f"partner for any); an RGB-D sequence needs a 16-bit depth PNG per frame")
+    if not color:
+        example = next(iter(sorted(depth.items())))[1]
+        raise DataError(f"{folder}: no colour images ({len(depth)} depth images such as {example.name}, no colour "
+                        f"partner for any)")
     for num, p in sorted(color.items()):
         if num not in depth:
             raise DataError(f"{p}: colour image has no depth partner in {p.parent}")

@@ -5,6 +5,9 @@ import argparse
 import re
 from pathlib import Path
 
+from mvss_geo.command_line import positive_int
+
+OUTPUTS = {"out": "folder"}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from odometry.cli.run import add_range_arguments
@@ -13,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backends", default="rgbd,icp,kiss,posegraph",
                    help="comma-separated backends, options in parentheses: rgbd(method=Intensity;downsample=2),kiss")
     p.add_argument("--out", required=True, help="output folder: table.md, results.json, one TUM file and plot per backend")
-    p.add_argument("--rpe-delta", type=int, default=1, help="RPE frame delta")
+    p.add_argument("--rpe-delta", type=positive_int, default=1, help="RPE frame delta")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -23,13 +26,19 @@ def _slug(label: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from mvss_geo.io_utils import atomic_write_json, atomic_write_text
-    from odometry.pipeline import compare_backends, format_table, open_range, parse_backend_specs, write_trajectory
+    from odometry.pipeline import compare_backends, format_table, parse_backend_specs, write_trajectory
+    from odometry.registry import check_options
 
-    from odometry.cli.run import apply_open3d_threads
+    from odometry.cli.run import apply_open3d_threads, open_input
 
     apply_open3d_threads(args)
     specs = parse_backend_specs(args.backends)
-    seq = open_range(args.sequence, args.start, args.end, args.stride, args.layout)
+    for _, name, options in specs:  # a mistyped option stops before any backend runs
+        try:
+            check_options(name, options)
+        except ImportError:  # a plugged-in backend that cannot load: reported in its row
+            pass
+    seq = open_input(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = compare_backends(seq, specs, args.rpe_delta, progress=not args.no_progress)

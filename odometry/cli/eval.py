@@ -3,14 +3,18 @@ from __future__ import annotations
 
 import argparse
 
+from mvss_geo.command_line import positive_float, positive_int
+
+OUTPUTS = {"plot": "file", "json": "file"}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("gt", help="reference trajectory (TUM format)")
     p.add_argument("est", help="estimated trajectory (TUM format)")
     p.add_argument("--align", choices=("se3", "sim3", "none"), default="se3",
                    help="Umeyama alignment of the estimate (evo -a = se3, -as = sim3)")
-    p.add_argument("--max-diff", type=float, default=0.01, help="max timestamp difference for association (s)")
-    p.add_argument("--delta", type=int, default=1, help="RPE frame delta")
+    p.add_argument("--max-diff", type=positive_float, default=0.01, help="max timestamp difference for association (s)")
+    p.add_argument("--delta", type=positive_int, default=1, help="RPE frame delta")
     p.add_argument("--plot", metavar="PNG", help="write a top view of reference and aligned estimate")
     p.add_argument("--json", metavar="FILE", help="write all numbers as JSON")
 

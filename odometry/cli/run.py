@@ -3,16 +3,30 @@ from __future__ import annotations
 
 import argparse
 
+from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, positive_int
+
+OUTPUTS = {"out": "file", "report": "file"}
+
 
 def add_range_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequence", help="RGB-D sequence folder (any layout open_sequence reads)")
-    p.add_argument("--start", type=int, default=0, help="first frame (position in the sequence)")
-    p.add_argument("--end", type=int, default=None, help="stop before this frame")
-    p.add_argument("--stride", type=int, default=1, help="take every n-th frame")
+    p.add_argument("--start", type=nonnegative_int, default=0, help="first frame (position in the sequence)")
+    p.add_argument("--end", type=positive_int, default=None, help="stop before this frame")
+    p.add_argument("--stride", type=positive_int, default=1, help="take every n-th frame")
     p.add_argument("--layout", default="auto", help="reader layout (auto-detected by default)")
-    p.add_argument("--open3d-threads", type=int, default=0, metavar="N",
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--open3d-threads", type=nonnegative_int, default=0, metavar="N",
                    help="threads Open3D may use: 0 = all cores (real time; Open3D's parallel sums make runs "
                         "differ slightly); 1 = bit-reproducible trajectories, ~1.5x slower on 2 cores")
+
+
+def open_input(args: argparse.Namespace):
+    """The frames of SEQUENCE that --start/--end/--stride/--layout/--intrinsics select."""
+    from mvss_geo.command_line import reader_options
+    from odometry.pipeline import open_range
+
+    return open_range(args.sequence, args.start, args.end, args.stride, args.layout,
+                      **reader_options(args.intrinsics))
 
 
 def apply_open3d_threads(args: argparse.Namespace) -> None:
@@ -26,23 +40,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_range_arguments(p)
     p.add_argument("--backend", default="posegraph", help="pose source (see `odometry backends`)")
     p.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="backend option, JSON values (e.g. -o method=Intensity -o downsample=2)")
-    p.add_argument("--out", required=True, help="output trajectory, TUM format (evo-compatible)")
+                   help="backend option, JSON values (e.g. -o method=Intensity -o downsample=2); an option the "
+                        "backend does not take is an error listing those it does")
+    p.add_argument("--out", required=True, help="output trajectory, TUM format (evo-compatible); its inputs and "
+                   "options are recorded in OUT.run.json (docs/run-folders.md)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out even when it holds a trajectory of other inputs or options (or of no run)")
     p.add_argument("--report", help="write a JSON report (timing, unreliable frames, ATE/RPE if GT exists)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     from mvss_geo.io_utils import atomic_write_json
-    from odometry.pipeline import evaluate_against_gt, open_range, parse_options, report, run_backend, write_trajectory
+    from mvss_geo.run_manifest import prepare_run_file, sequence_fingerprint
+    from odometry.pipeline import evaluate_against_gt, parse_options, report, run_backend, write_trajectory
+    from odometry.registry import check_options
 
     apply_open3d_threads(args)
-    seq = open_range(args.sequence, args.start, args.end, args.stride, args.layout)
     options = parse_options(args.option)
-    traj = run_backend(seq, args.backend, options, progress=not args.no_progress)
-    path, dropped = write_trajectory(args.out, traj, header=f"odometry run {args.sequence} --backend {args.backend}")
-    ev = evaluate_against_gt(traj, seq)
-    rep = report(traj, args.backend, options, seq, ev, dropped)
+    check_options(args.backend, options)
+    seq = open_input(args)
+    manifest = prepare_run_file(
+        args.out, "odometry run", inputs={"sequence": sequence_fingerprint(seq)},
+        options={"backend": args.backend, "backend_options": options, "start": args.start, "end": args.end,
+                 "stride": args.stride, "layout": args.layout},
+        overwrite=args.overwrite, info={"open3d_threads": args.open3d_threads, "report": args.report})
+    with manifest:
+        traj = run_backend(seq, args.backend, options, progress=not args.no_progress)
+        path, dropped = write_trajectory(args.out, traj,
+                                         header=f"odometry run {args.sequence} --backend {args.backend}")
+        ev = evaluate_against_gt(traj, seq)
+        rep = report(traj, args.backend, options, seq, ev, dropped)
+        if args.report:
+            atomic_write_json(args.report, rep)
+        manifest.finish(frames=len(traj), unreliable=len(traj.unreliable),
+                        ate_rmse_m=ev["ate_m"]["rmse"] if ev else None)
     print(f"{args.backend}: {len(traj)} frames, median {rep['ms_per_frame']['median']:.1f} ms/frame -> {path}")
     if traj.unreliable:
         print(f"{len(traj.unreliable)} unreliable frame(s):")
@@ -54,6 +86,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"ATE rmse {ev['ate_m']['rmse'] * 100:.2f} cm (max {ev['ate_m']['max'] * 100:.2f} cm), "
               f"RPE {ev['rpe']['trans_m']['rmse'] * 1000:.2f} mm/frame vs the sequence ground truth")
     if args.report:
-        atomic_write_json(args.report, rep)
         print(f"report: {args.report}")
     return 0
