@@ -205,6 +205,8 @@ class RunRecord:
     manifest_path: Path
     record: dict
     resumed: bool = False
+    #: only "finished" is written (an output being replaced keeps its own manifest until then)
+    deferred: bool = False
     _ended: bool = field(default=False, repr=False)
 
     @property
@@ -213,7 +215,8 @@ class RunRecord:
 
     def _write(self, status: str, **extra) -> None:
         self.record.update(status=status, updated=_now(), **extra)
-        atomic_write_json(self.manifest_path, self.record)
+        if status == "finished" or not self.deferred:
+            atomic_write_json(self.manifest_path, self.record)
 
     def finish(self, **results) -> None:
         """Mark the run finished; `results` (small, JSON-ready) are stored under "results"."""
@@ -333,8 +336,9 @@ def prepare_run_file(out: PathLike, command: str, inputs: dict, options: dict, o
     """As `prepare_run_dir` for a run whose output is the one file `out`; the manifest is OUT.run.json.
 
     An existing `out` without a manifest of this tool (a file of anything, e.g. a reference
-    trajectory) is replaced only with `overwrite`; with `overwrite` an existing `out` is removed
-    first, so a failed run never leaves an older result next to a manifest of the new inputs.
+    trajectory) is replaced only with `overwrite`. A file being replaced keeps its manifest until
+    the run finishes (the caller writes `out` atomically just before `finish`): a run that fails
+    leaves the earlier file and its manifest as they were.
     """
     out = Path(out)
     manifest_path = out.with_name(out.name + FILE_MANIFEST_SUFFIX)
@@ -349,9 +353,11 @@ def prepare_run_file(out: PathLike, command: str, inputs: dict, options: dict, o
                 f"{flag} {out}: the file exists and was not written by a run of this tool (no {manifest_path.name}); "
                 f"nothing was changed; rerun with --overwrite to replace it, or choose another {flag}")
         diffs = differences(stored, wanted) if stored is not None else ["no manifest"]
-        if overwrite:
-            out.unlink()
-        elif diffs:
+        if diffs and overwrite:
+            rec = RunRecord(manifest_path, wanted, deferred=True)
+            rec._write("running")
+            return rec
+        if diffs:
             raise _refuse(out, stored, diffs, flag)
         else:
             resumed = True

@@ -87,8 +87,14 @@ def test_file_run_keeps_its_manifest_beside_the_file(tmp_path):
     with pytest.raises(RunFolderError, match="options.backend"):
         prepare_run_file(out, "odometry run", {"s": 1}, {"backend": "icp"})
     assert out.read_text() == "old"
-    prepare_run_file(out, "odometry run", {"s": 1}, {"backend": "icp"}, overwrite=True)
-    assert not out.exists()  # cleared first: a failing run never leaves the old result under new inputs
+    old_manifest = (tmp_path / "traj.txt.run.json").read_bytes()
+    with pytest.raises(DataError):  # a replacing run that fails leaves the earlier file and manifest
+        with prepare_run_file(out, "odometry run", {"s": 1}, {"backend": "icp"}, overwrite=True):
+            raise DataError("bad frame")
+    assert out.read_text() == "old" and (tmp_path / "traj.txt.run.json").read_bytes() == old_manifest
+    with prepare_run_file(out, "odometry run", {"s": 1}, {"backend": "icp"}, overwrite=True):
+        out.write_text("new")
+    assert read_manifest(tmp_path / "traj.txt.run.json")["options"]["backend"] == "icp"
     # a file no run of this tool wrote (a reference trajectory, say) is replaced only with overwrite
     gt = tmp_path / "groundtruth.txt"
     gt.write_text("1 0 0 0 0 0 0 1\n")

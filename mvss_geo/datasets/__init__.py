@@ -61,11 +61,11 @@ DETECTORS: list[tuple[str, Callable[[Path], bool], str]] = [
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
-def _colour_only(p: Path) -> Optional[str]:
-    """Name of a colour image in `p` (or its color/, rgb/, image/, frames/ subfolder) when none of
-    these folders holds a depth image, else None."""
+def _colour_only(p: Path) -> Optional[tuple[str, int]]:
+    """(first colour image, how many) in `p` or its color/, rgb/, image/, frames/ subfolder when none
+    of these folders holds a depth image, else None."""
     folders = [p] + [p / s for s in ("color", "colour", "rgb", "image", "frames", "depth") if (p / s).is_dir()]
-    colour = None
+    colour: list[str] = []
     for folder in folders:
         for f in folder.iterdir():
             if f.suffix.lower() not in _IMAGE_SUFFIXES:
@@ -73,9 +73,9 @@ def _colour_only(p: Path) -> Optional[str]:
             name = f.name.lower()
             if "depth" in name or folder.name == "depth":
                 return None
-            if colour is None and (folder != p or any(k in name for k in ("color", "colour", "rgb", "image"))):
-                colour = str(f.relative_to(p))
-    return colour
+            if folder != p or any(k in name for k in ("color", "colour", "rgb", "image")):
+                colour.append(str(f.relative_to(p)))
+    return (min(colour), len(colour)) if colour else None
 
 
 def detect_layout(path: Union[str, Path]) -> str:
@@ -90,8 +90,9 @@ def detect_layout(path: Union[str, Path]) -> str:
             return name
     colour = _colour_only(p)
     if colour is not None:
-        raise DataError(f"{p}: no depth images: {colour} and others are colour images, but no depth image "
-                        f"(e.g. NNNNNN-depth.png, depth/NNNNNN.png, frame-NNNNNN.depth.png) is here")
+        first, n = colour
+        raise DataError(f"{p}: no depth images: {n} colour image(s) ({first}{', ...' if n > 1 else ''}) and no depth "
+                        f"image (e.g. NNNNNN-depth.png, depth/NNNNNN.png, frame-NNNNNN.depth.png)")
     looked = "\n  ".join(f"{name}: {what}" for name, _, what in DETECTORS)
     raise DataError(f"{p}: no known RGB-D layout; looked for\n  {looked}")
 
