@@ -283,7 +283,8 @@ def prepare_run_dir(out: PathLike, command: str, inputs: dict, options: dict, ov
       (`resumed` is True) and the caller goes on where the folder stands;
     - a run folder of anything else: RunFolderError naming the differences, nothing touched,
       unless `overwrite`, which empties the folder first;
-    - a non-empty folder without a manifest: RunFolderError, with or without `overwrite`.
+    - a non-empty folder without a manifest: RunFolderError, with or without `overwrite`;
+    - a folder holding only a manifest (a run that stopped before writing anything): taken over.
 
     Args:
         inputs: what the run reads, by content (`sequence_fingerprint`, `file_input`, frame ranges).
@@ -298,6 +299,8 @@ def prepare_run_dir(out: PathLike, command: str, inputs: dict, options: dict, ov
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{flag} {out}: is a file, not a folder")
     entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    if entries == [MANIFEST_NAME] and read_manifest(manifest_path) is not None:
+        entries = []  # a run that stopped before writing anything (e.g. on a mistyped option): nothing to keep
     resumed = False
     if entries:
         stored = read_manifest(manifest_path)

@@ -355,6 +355,7 @@ def test_compare_folder_of_other_weights_is_refused(tiny_ckpt, tmp_path, capsys)
     out = tmp_path / "cmp"
     args = p.parse_args(["--out", str(out), "--weights", tiny_ckpt, "--supervised-weights", tiny_ckpt])
     claim_run_dir(args, build_config(args)).finish()
+    (out / "report.json").write_text("{}")  # what the run wrote
     # another list of rows resumes (finished rows stay valid); other weights or benchmark sizes do not
     more_rows = p.parse_args(["--out", str(out), "--weights", tiny_ckpt, "--supervised-weights", tiny_ckpt,
                               "--gaps", "3", "--no-ablation"])
@@ -366,3 +367,28 @@ def test_compare_folder_of_other_weights_is_refused(tiny_ckpt, tmp_path, capsys)
                          + ([] if "--weights" in flags else ["--weights", tiny_ckpt]))
         with pytest.raises(RunFolderError, match=message):
             claim_run_dir(a, build_config(a))
+
+
+def test_adapt_interrupted_then_rerun_resumes_to_the_same_weights(scenes, tiny_ckpt, tmp_path, monkeypatch):
+    import adapt.mvss.trainer as trainer
+    from adapt.checkpoint import read_checkpoint
+
+    assert _adapt(scenes[0], tmp_path / "full", "--checkpoint-every", "1", weights=tiny_ckpt) == 0
+    real = trainer.adapt
+
+    def killed(*a, **kw):  # one step, then the process "dies"
+        real(*a, **{**kw, "stop_after": 1})
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "adapt", killed)
+    assert _adapt(scenes[0], tmp_path / "part", "--checkpoint-every", "1", weights=tiny_ckpt) == 130
+    assert read_manifest(tmp_path / "part" / MANIFEST_NAME)["status"] == "failed"
+    monkeypatch.setattr(trainer, "adapt", real)
+    assert _adapt(scenes[0], tmp_path / "part", "--checkpoint-every", "1", weights=tiny_ckpt) == 0
+    m = read_manifest(tmp_path / "part" / MANIFEST_NAME)
+    assert m["status"] == "finished" and m["runs"] == 2
+    a, b = (read_checkpoint(tmp_path / d / "checkpoint.pt")["state_dict"] for d in ("full", "part"))
+    assert all(a[k].equal(b[k]) for k in a)
+    strip = lambda d: [{k: v for k, v in json.loads(ln).items() if k != "seconds"}  # noqa: E731
+                       for ln in (tmp_path / d / "log.jsonl").read_text().splitlines()]
+    assert strip("full") == strip("part")

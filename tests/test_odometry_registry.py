@@ -38,7 +38,7 @@ def test_create_unknown_and_bad_options():
         create("posegraph", frontend="kiss")
     with pytest.raises(ConfigError, match="keyframe_sigma_scale"):
         create("posegraph", keyframe_sigma_scale=0)
-    with pytest.raises(TypeError):
+    with pytest.raises(ConfigError, match="'icp' takes no option no_such_option; its options: method, voxel_sizes"):
         create("icp", no_such_option=1)
 
 

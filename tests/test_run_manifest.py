@@ -75,8 +75,12 @@ def test_a_failing_run_is_marked_failed(tmp_path):
             raise DataError("frame-000003.depth.png: unreadable image")
     m = read_manifest(out / MANIFEST_NAME)
     assert m["status"] == "failed" and "frame-000003.depth.png" in m["error"]
-    # the same run again goes on (and is "running" until it ends)
-    assert prepare_run_dir(out, "mvss segment", {}, {}).status == "running"
+    # it wrote nothing but its manifest, so any run may take the folder (a corrected option, say)
+    rec = prepare_run_dir(out, "mvss segment", {"other": 1}, {})
+    assert rec.status == "running" and not rec.resumed
+    (out / "labels").mkdir()
+    with pytest.raises(RunFolderError):
+        prepare_run_dir(out, "mvss segment", {"other": 2}, {})
 
 
 def test_file_run_keeps_its_manifest_beside_the_file(tmp_path):

@@ -106,8 +106,8 @@ class FolderSequence(FileSequence):
         else:
             k_file = find_K_file([path, path.parent], K_FILE_NAMES)
             if k_file is None:
-                raise DataError(f"{path}: no intrinsics: give them (command line: --intrinsics fx,fy,cx,cy or a "
-                                f"JSON file; Python: K=) or add camera_params.json (fx, fy, x_offset, y_offset) "
+                raise DataError(f"{path}: no intrinsics: pass K= (command line: --intrinsics fx,fy,cx,cy or a "
+                                f"JSON file) or add camera_params.json (fx, fy, x_offset, y_offset) "
                                 f"or one of {', '.join(K_FILE_NAMES)}")
             K = read_K_txt(k_file)
         if depth_scale is None:

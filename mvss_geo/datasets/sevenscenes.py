@@ -85,8 +85,7 @@ class SevenScenesSequence(FileSequence):
             k_file = find_K_file([folder, folder.parent] if folder != path else [path, path.parent], K_FILE_NAMES)
             if k_file is None:
                 raise DataError(f"{path}: no intrinsics: looked for {', '.join(K_FILE_NAMES)} in {folder} and "
-                                f"{folder.parent}; give them (command line: --intrinsics fx,fy,cx,cy or a JSON "
-                                f"file; Python: K=)")
+                                f"{folder.parent}; pass K= (command line: --intrinsics fx,fy,cx,cy or a JSON file)")
             K = read_K_txt(k_file)
 
         gt = None
