@@ -177,7 +177,12 @@ def _describe(key: str, old: Any, new: Any, old_rec: dict, new_rec: dict) -> str
 
         with contextlib.suppress(Exception):
             label = ".".join(parts[1:-1] if parts[0] == "inputs" else parts[:-1])
-            return f"{label} content (run: {where(old_rec)}, now: {where(new_rec)})"
+            then, now = where(old_rec), where(new_rec)
+            if then == now:
+                return f"{label} content ({now}: other frames or changed files)"
+            return f"{label} content (run: {then}, now: {now})"
+    if parts[0] == "inputs":
+        key = ".".join(parts[1:])
     return f"{key} (run: {_short(old)}, now: {_short(new)})"
 
 

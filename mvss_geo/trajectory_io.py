@@ -17,19 +17,22 @@ PathLike = Union[str, Path]
 log = logging.getLogger(__name__)
 
 
-def read_tum(path: PathLike, sort: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def read_tum(path: PathLike, sort: bool = True, repeats: str = "error") -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory.
 
     Args:
         sort: a file whose timestamps are not increasing is sorted by time (stable), with a
             warning naming the first line out of order; False: that is a TrajectoryError.
+        repeats: a timestamp on several lines is a TrajectoryError naming them ("error"), or
+            only its first line is kept, with a warning ("first": for published references,
+            e.g. TUM fr2/desk's ground truth repeats one time).
     Returns:
         timestamps: (N,) float64 seconds, increasing.
         T_world_cam: N x 4 x 4 float64 camera-to-world poses (quaternions normalised).
     Raises:
         TrajectoryError: the file is missing, a line has not 8 numbers (file and line named),
-            a quaternion is zero, or a timestamp repeats (both lines named: a TUM file holds
-            one pose per time, and association would match one reference pose twice).
+            a quaternion is zero, or (repeats="error") a timestamp repeats (the lines named: a
+            TUM file holds one pose per time, and association would match one reference pose twice).
     """
     path = Path(path)
     if not path.is_file():
@@ -57,12 +60,15 @@ def read_tum(path: PathLike, sort: bool = True) -> tuple[np.ndarray, np.ndarray]
     if np.any(norms < 1e-9):
         bad = int(np.flatnonzero(norms < 1e-9)[0])
         raise TrajectoryError(f"{path}: pose {bad} (data line {bad + 1}) has a zero quaternion")
-    data = _in_time_order(path, data, lines, sort)
+    if repeats not in ("error", "first"):
+        raise ValueError(f"repeats must be 'error' or 'first', got {repeats!r}")
+    data = _in_time_order(path, data, lines, sort, repeats == "first")
     return data[:, 0].copy(), tum_to_pose(data[:, 1:])
 
 
-def _in_time_order(path: Path, data: np.ndarray, lines: np.ndarray, sort: bool) -> np.ndarray:
-    """Rows of `data` (timestamp first) by increasing time; repeated timestamps are an error."""
+def _in_time_order(path: Path, data: np.ndarray, lines: np.ndarray, sort: bool, keep_first: bool) -> np.ndarray:
+    """Rows of `data` (timestamp first) by increasing time; a repeated timestamp is an error, or
+    (keep_first) only its first line in the file is kept."""
     t = data[:, 0]
     order = np.argsort(t, kind="stable")
     ts = t[order]
@@ -70,9 +76,17 @@ def _in_time_order(path: Path, data: np.ndarray, lines: np.ndarray, sort: bool) 
     if same.size:
         k = int(same[0])
         dup = lines[order[(ts == ts[k])]]
-        raise TrajectoryError(f"{path}: timestamp {ts[k]:.6f} appears on lines {', '.join(map(str, dup[:5]))}"
-                              + (f" and {len(dup) - 5} more" if len(dup) > 5 else "")
-                              + f" ({int(same.size)} repeated timestamp(s) in all); a TUM file holds one pose per time")
+        msg = (f"{path}: timestamp {ts[k]:.6f} appears on lines {', '.join(map(str, dup[:5]))}"
+               + (f" and {len(dup) - 5} more" if len(dup) > 5 else "")
+               + f" ({int(same.size)} repeated timestamp(s) in all)")
+        if not keep_first:
+            raise TrajectoryError(msg + "; a TUM file holds one pose per time")
+        log.warning("%s: the first line of each is kept", msg)
+        keep = np.ones(len(t), dtype=bool)
+        keep[order[same + 1]] = False  # stable sort: the later lines of each repeated time
+        data, lines = data[keep], lines[keep]
+        t = data[:, 0]
+        order = np.argsort(t, kind="stable")
     back = np.flatnonzero(np.diff(t) < 0)
     if back.size:
         first = int(back[0]) + 1

@@ -191,6 +191,11 @@ def test_odometry_eval_sorts_unsorted_and_refuses_repeated_timestamps(tmp_path, 
     capsys.readouterr()
     assert odometry(["eval", str(gt), str(dup)]) == 1
     assert "appears on lines 5, 6" in error_line(capsys)
+    # a reference with a repeated time (published ground truth has them) keeps its first line, with a warning
+    dup_ref = _tum(tmp_path / "dup_ref.txt", np.r_[t[:5], t[4], t[5:]], np.r_[x[:5], x[4] + 1.0, x[5:]])
+    assert odometry(["eval", str(dup_ref), str(est), "--json", str(tmp_path / "dup_ref.json")]) == 0
+    assert json.loads((tmp_path / "dup_ref.json").read_text())["ate_m"] == res["est"]["ate_m"]
+    capsys.readouterr()
     assert odometry(["eval", str(gt), str(est), "--json", str(tmp_path)]) == 1
     assert "--json" in error_line(capsys)
     with pytest.raises(SystemExit):
@@ -392,3 +397,25 @@ def test_adapt_interrupted_then_rerun_resumes_to_the_same_weights(scenes, tiny_c
     strip = lambda d: [{k: v for k, v in json.loads(ln).items() if k != "seconds"}  # noqa: E731
                        for ln in (tmp_path / d / "log.jsonl").read_text().splitlines()]
     assert strip("full") == strip("part")
+
+
+def test_odometry_eval_on_a_published_reference_with_a_repeated_time_reads_as_evo(shared_data, capsys):
+    """TUM fr2/desk's ground truth repeats one timestamp (lines 10862, 10863); evo reads the pair of files."""
+    sync = pytest.importorskip("evo.core.sync")
+    from evo.core import metrics
+    from evo.tools import file_interface
+
+    d = shared_data / "tum-trajectories"
+    gt, est = d / "fr2_desk_groundtruth.txt", d / "fr2_desk_ORB.txt"
+    if not gt.is_file() or not est.is_file():
+        pytest.skip("fr2_desk trajectories not in the shared data")
+    from odometry.cli.eval import evaluate
+
+    res = evaluate(str(gt), str(est))
+    ref, e = sync.associate_trajectories(file_interface.read_tum_trajectory_file(str(gt)),
+                                         file_interface.read_tum_trajectory_file(str(est)), max_diff=0.01)
+    e.align(ref)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, e))
+    assert res["matched_poses"] == ref.num_poses
+    assert res["ate_m"]["rmse"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)

@@ -132,7 +132,7 @@ class TUMSequence(FileSequence):
         if gt_file.is_file():
             from mvss_geo.trajectory_io import read_tum
 
-            gt_t, gt_T = read_tum(gt_file)  # TrajectoryError (a DataError) names file and line
+            gt_t, gt_T = read_tum(gt_file, repeats="first")  # TrajectoryError (a DataError) names file and line
             if len(gt_t):
                 gt = np.full((len(stamps), 4, 4), np.nan)
                 idx = np.clip(np.searchsorted(gt_t, stamps), 1, max(len(gt_t) - 1, 1))

@@ -20,11 +20,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def evaluate(gt: str, est: str, align: str = "se3", max_diff: float = 0.01, delta: int = 1) -> dict:
-    """ATE and RPE of two TUM files as a JSON-ready dict (plus the ATE result under '_ate')."""
-    from mvss_geo.metrics import ate, rpe
+    """ATE and RPE of two TUM files as a JSON-ready dict (plus the ATE result under '_ate').
 
-    a = ate(gt, est, align=align, max_diff=max_diff)
-    r = rpe(gt, est, delta=delta, align="sim3" if align == "sim3" else "none", max_diff=max_diff)
+    Both files are put in time order (with a warning); a timestamp repeated in the estimate is
+    an error naming its lines, one repeated in the reference keeps its first line (with a warning:
+    published ground truth has such lines, e.g. TUM fr2/desk).
+    """
+    from mvss_geo.metrics import ate, rpe
+    from mvss_geo.trajectory_io import read_tum
+
+    ref, traj = read_tum(gt, repeats="first"), read_tum(est)
+    a = ate(ref, traj, align=align, max_diff=max_diff)
+    r = rpe(ref, traj, delta=delta, align="sim3" if align == "sim3" else "none", max_diff=max_diff)
     return {
         "reference": str(gt), "estimate": str(est), "align": align, "max_diff_s": max_diff,
         "matched_poses": a.stats.n, "scale": a.scale,
