@@ -167,7 +167,7 @@ def parse_intrinsics(text: str) -> "np.ndarray":  # noqa: F821 - numpy imported 
     from mvss_geo.frame import validate_intrinsics
 
     parts = [p for p in text.replace(" ", ",").split(",") if p]
-    if len(parts) == 4:
+    if len(parts) == 4 and not Path(text).is_file():
         try:
             fx, fy, cx, cy = (float(p) for p in parts)
         except ValueError:
