@@ -6,7 +6,7 @@ import math
 
 from mvss_geo.cli.adapt import add_adapt_options, config_from_args, open_sequences
 
-from mvss_geo.command_line import positive_int
+from mvss_geo.command_line import INTRINSICS_HELP, positive_int
 
 OUTPUTS = {"out": "file", "adapt_out": "folder"}
 
@@ -16,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", action="append", default=None,
                    help="checkpoint(s) to score (repeatable; default: the shipped pretrained one)")
     p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
     p.add_argument("--score-poses", default="sequence",
                    help="poses used to score: 'sequence' (the sequence's own poses) or a pose backend name")
     p.add_argument("--score-stride", type=positive_int, default=5, help="score every N-th pair")
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    seqs = open_sequences(args.sequences, args.frames)
+    seqs = open_sequences(args.sequences, args.frames, args.intrinsics)
     poses = []
     for s in seqs:
         if args.score_poses == "sequence":
