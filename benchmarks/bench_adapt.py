@@ -1,11 +1,12 @@
-"""Speed and memory of one MVSS adaptation pass, end to end, with the time split by stage.
+"""Speed and memory of one MVSS adaptation run (the default recipe), end to end, with the time split by stage.
 
-    python benchmarks/bench_adapt.py [--pose posegraph] [--frames 64] [--size 320 240] [--threads 2]
+    python benchmarks/bench_adapt.py [--pose posegraph] [--frames 96] [--size 320 240] [--threads 2]
+                                     [--adapt-option KEY=VALUE ...]
 
 Renders one synthetic target scene in memory (rendering is not timed), then runs
 `adapt.mvss.trainer.adapt` with the shipped pretrained network at its default
-input resolution: pose tracking, forward, clustering, association, losses and the
-optimiser step are all inside the timed pass. Peak memory is this process's
+input resolution: pose tracking, view preparation, pseudo-labels (fusion), forward,
+association, losses and the optimiser steps are all inside the timed run. Peak memory is this process's
 ru_maxrss (it includes the rendered scene and the Python/torch/Open3D runtime).
 Prints one JSON line, with the CPU time per pair (load-independent; with --threads 1 its inverse
 is the pair rate of one idle core).
@@ -23,12 +24,14 @@ import time
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pose", default="posegraph")
-    p.add_argument("--frames", type=int, default=64)
+    p.add_argument("--frames", type=int, default=96)
     p.add_argument("--size", type=int, nargs=2, default=(320, 240))
     p.add_argument("--scene", type=int, default=100)
     p.add_argument("--gap", type=int, default=10)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--weights", default=None)
+    p.add_argument("--adapt-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="AdaptConfig option (JSON value), repeatable")
     args = p.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import torch
@@ -47,13 +50,18 @@ def main(argv=None) -> int:
     render_s = time.perf_counter() - t0
     seg = load_segmenter(args.weights)
     cpu0 = time.process_time()
-    res = adapt([seq], seg, AdaptConfig(pose=args.pose, gap=args.gap, checkpoint_every=0), out_dir=None)
+    from mvss_geo.command_line import parse_key_values
+
+    extra = parse_key_values(args.adapt_option, "--adapt-option")
+    res = adapt([seq], seg, AdaptConfig.from_dict({**AdaptConfig().to_dict(), "pose": args.pose, "gap": args.gap,
+                                                    "checkpoint_every": 0, **extra}), out_dir=None)
     cpu_s = time.process_time() - cpu0
     d = res.as_dict()
-    n = max(d["steps"], 1)
+    n = max(d["pairs"], 1)
     out = {
         "pose": args.pose, "frames": args.frames, "render_size": list(args.size), "network_size": list(seg.size),
-        "threads": args.threads, "pairs": d["steps"], "trained": d["trained"], "skipped_pose": d["skipped_pose"],
+        "threads": args.threads, "steps": d["steps"], "pairs": d["pairs"], "trained": d["trained"],
+        "skipped_pose": d["skipped_pose"], "options": extra,
         "pairs_per_second": round(d["pairs_per_second"], 3), "wall_seconds": round(d["wall_seconds"], 2),
         # CPU seconds of this process per pair: independent of other processes' load; with one
         # thread, 1 / cpu_seconds_per_pair is the rate an idle core would give

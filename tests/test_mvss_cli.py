@@ -144,8 +144,10 @@ def test_adapt_flags_map_to_the_adapt_config():
             cfg.max_pairs_per_sequence, cfg.ema_momentum) == ("paper", 2, 7, "ema", "geometric", 0.0, 3, 0.9)
     with pytest.raises(ConfigError, match="no_such_option"):
         config_from_args(p.parse_args(["--adapt-option", "no_such_option=1"]))
+    with pytest.raises(SystemExit):                 # argparse: --max-pairs must be >= 1
+        p.parse_args(["--max-pairs", "0"])
     with pytest.raises(ConfigError, match="max_pairs_per_sequence"):
-        config_from_args(p.parse_args(["--max-pairs", "0"]))
+        AdaptConfig(max_pairs_per_sequence=0)
     c = argparse.ArgumentParser()
     add_arguments(c)
     assert build_config(c.parse_args(["--out", "x", "--adapt-option", "epochs=2"])).adapt["epochs"] == 2

@@ -24,7 +24,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter, read_checkpoint
+from adapt.checkpoint import DEFAULT_WEIGHTS, load_segmenter, read_checkpoint
 from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
 from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
 from adapt.mvss.pairs import PairSchedule, all_pairs
@@ -46,6 +46,7 @@ class CompareConfig:
     """Size of the benchmark and the rows to run. Defaults: the reduced form (see docs/adaptation.md)."""
 
     seed: int = 0
+    domain: str = "target"      # target | clutter (objects in contact: geometry alone cannot separate them)
     adapt_scenes: int = 2
     heldout_scenes: int = 2
     frames: int = 64
@@ -82,8 +83,20 @@ class CompareConfig:
         return d
 
 
-def target_config(frames: int):
-    """The target-domain SynthConfig whose camera moves per frame as in a 256-frame scene.
+#: benchmark domains: the target domain (objects apart on a table) and the cluttered one (objects in contact)
+DOMAINS = ("target", "clutter")
+
+
+def supervised_weights(domain: str) -> Path:
+    """The shipped supervised upper bound of a benchmark domain."""
+    from adapt import checkpoint
+
+    return checkpoint.SUPERVISED_WEIGHTS if domain == "target" else getattr(
+        checkpoint, "SUPERVISED_CLUTTER_WEIGHTS", checkpoint.WEIGHTS_DIR / "seg_small_supervised_clutter.pt")
+
+
+def target_config(frames: int, domain: str = "target"):
+    """The SynthConfig of a benchmark domain whose camera moves per frame as in a 256-frame scene.
 
     The generator spreads its arc (60-180 degrees) over however many frames are rendered;
     a shorter scene gets a proportionally shorter arc, so a gap of 10 frames means the
@@ -91,7 +104,9 @@ def target_config(frames: int):
     """
     from mvss_geo.synth import SynthConfig
 
-    synth = SynthConfig.for_domain("target")
+    if domain not in DOMAINS:
+        raise ConfigError(f"benchmark domain must be one of {list(DOMAINS)}, got {domain!r}")
+    synth = SynthConfig.for_domain(domain)
     if frames < 256:
         synth = synth.replace(arc_deg=[a * frames / 256 for a in synth.arc_deg])
     return synth
@@ -162,20 +177,20 @@ def render_benchmark(cfg: CompareConfig, progress: bool = False) -> tuple[list, 
     from mvss_geo.datasets.graspnet_writer import scene_seed, split_scene_ids
     from mvss_geo.synth import render_sequence
 
-    synth = target_config(cfg.frames)
+    synth = target_config(cfg.frames, cfg.domain)
     lazy = cfg.adapt_scenes > cfg.in_memory_scenes
     out = []
     for split, n in (("adapt", cfg.adapt_scenes), ("heldout", cfg.heldout_scenes)):
         seqs = []
-        ids = split_scene_ids("target", split, n)
+        ids = split_scene_ids(cfg.domain, split, n)
         it = ids
         if progress and not (lazy and split == "adapt"):
             from tqdm import tqdm
 
             it = tqdm(ids, desc=f"render {split}", unit="scene")
         for sid in it:
-            name = f"target-{split}-{sid:04d}"
-            seed = scene_seed(cfg.seed, "target", sid)
+            name = f"{cfg.domain}-{split}-{sid:04d}"
+            seed = scene_seed(cfg.seed, cfg.domain, sid)
             if lazy and split == "adapt":
                 seqs.append(RenderedScene(synth, seed, cfg.frames, tuple(cfg.render_size), name))
                 continue
@@ -215,7 +230,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
     adapt_seqs, held_seqs = render_benchmark(cfg, progress)
     render_s = time.perf_counter() - t0
     weights = cfg.weights or str(DEFAULT_WEIGHTS)
-    sup = cfg.supervised_weights or str(SUPERVISED_WEIGHTS)
+    sup = cfg.supervised_weights or str(supervised_weights(cfg.domain))
     rows = []
     for name, overrides in row_plan(cfg):
         path = out_dir / "rows" / f"{name}.json"

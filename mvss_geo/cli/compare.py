@@ -10,13 +10,18 @@ from mvss_geo.command_line import positive_int
 OUTPUTS = {"out": "folder"}
 #: CompareConfig keys that only choose which rows run: a finished row stays valid when they change
 #: (adapt.mvss.compare resumes row by row), so a rerun with other values resumes the folder
-ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "in_memory_scenes")
+ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "in_memory_scenes",
+                 "ate_sweep", "pose_options")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/, "
                    "run.json: docs/run-folders.md)")
     p.add_argument("--overwrite", action="store_true",
                    help="clear --out first when it holds a comparison of other weights or settings")
+    p.add_argument("--domain", choices=("target", "clutter"), default="target",
+                   help="benchmark domain: target (objects apart on a table) or clutter (objects touching, stacked, "
+                        "leaning, packed: geometry alone cannot separate them)")
     p.add_argument("--full", action="store_true",
                    help="full form: 8+8 scenes of 256 frames at 640x480, all pose sources, all gaps (hours on 2 cores)")
     p.add_argument("--adapt-scenes", type=int, default=None, help="target scenes adapted on (reduced: 2)")
@@ -24,7 +29,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=positive_int, default=None, help="frames per scene (reduced: 64)")
     p.add_argument("--render-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="render resolution (reduced: 320 240)")
-    p.add_argument("--poses", default=None, help="comma-separated pose sources of the MVSS rows (reduced: gt,posegraph)")
+    p.add_argument("--poses", default=None, help="comma-separated pose sources of the MVSS rows (reduced: gt,posegraph; "
+                                                 "e.g. gt,posegraph,rgbd,kiss,sfm)")
+    p.add_argument("-o", "--pose-option", action="append", default=[], metavar="POSE:KEY=VALUE",
+                   help="an option of one pose source's rows (JSON value), repeatable, e.g. "
+                        "-o sfm:weights=adapt/weights/pose_synth_target.pt -o sfm:pretrain_steps=200")
+    p.add_argument("--ate-sweep", default=None, metavar="CM,CM,...",
+                   help="pose-error sweep: MVSS rows adapted with ground-truth poses plus drift and noise of these "
+                        "ATE levels (cm), e.g. 0.5,1,2,5,10; f_vs_ate.png plots F against ATE with every pose "
+                        "source's row placed by its measured ATE")
     p.add_argument("--default-pose", default="posegraph", help="pose source of the ablation and gap rows")
     p.add_argument("--gaps", default=None, help="comma-separated gaps of the Table II sweep (reduced: 1,10,16)")
     p.add_argument("--ate-poses", default=None,
@@ -63,7 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def build_config(args: argparse.Namespace):
     from adapt.mvss.compare import CompareConfig
 
-    kw: dict = {"seed": args.seed, "default_pose": args.default_pose, "no_dense": not args.no_ablation,
+    kw: dict = {"seed": args.seed, "domain": args.domain, "default_pose": args.default_pose, "no_dense": not args.no_ablation,
                 "paper_row": not args.no_paper_row,
                 "weights": args.weights, "supervised_weights": args.supervised_weights,
                 "supervised_steps": args.supervised_steps}
@@ -74,6 +87,19 @@ def build_config(args: argparse.Namespace):
         kw["render_size"] = tuple(args.render_size)
     if args.poses:
         kw["poses"] = tuple(x.strip() for x in args.poses.split(",") if x.strip())
+    if args.pose_option:
+        from mvss_geo.command_line import parse_key_values
+        from mvss_geo.errors import ConfigError
+
+        per_pose: dict = {}
+        for item in args.pose_option:
+            pose, sep, kv = item.partition(":")
+            if not sep or "=" not in kv:
+                raise ConfigError(f"--pose-option {item!r}: expected POSE:KEY=VALUE, e.g. sfm:pretrain_steps=200")
+            per_pose.setdefault(pose.strip(), {}).update(parse_key_values([kv], "--pose-option"))
+        kw["pose_options"] = per_pose
+    if args.ate_sweep:
+        kw["ate_sweep"] = tuple(float(x) for x in args.ate_sweep.split(",") if x.strip())
     if args.ate_poses is not None:
         kw["ate_poses"] = tuple(x.strip() for x in args.ate_poses.split(",") if x.strip())
     if args.gaps:
@@ -132,14 +158,15 @@ def claim_run_dir(args: argparse.Namespace, cfg):
     weights or benchmark settings stops here, unchanged (the list of rows may change)."""
     from pathlib import Path
 
-    from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS
+    from adapt.checkpoint import DEFAULT_WEIGHTS
+    from adapt.mvss.compare import supervised_weights
     from mvss_geo.run_manifest import file_input, prepare_run_dir
 
     options = cfg.to_dict()
     rows = {k: options.pop(k) for k in ROW_LIST_KEYS}
     options.pop("weights")
     options.pop("supervised_weights")
-    sup = Path(cfg.supervised_weights or SUPERVISED_WEIGHTS)
+    sup = Path(cfg.supervised_weights or supervised_weights(cfg.domain))
     inputs = {"weights": file_input(cfg.weights or DEFAULT_WEIGHTS),
               "supervised_weights": file_input(sup) if sup.is_file() else None}
     return prepare_run_dir(args.out, "mvss compare", inputs, options, overwrite=args.overwrite, info={"rows": rows})
