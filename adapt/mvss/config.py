@@ -18,7 +18,8 @@ TEACHERS = ("frozen", "ema", "student")
 #: network's own clusters as pseudo-labels, the paper's losses and learning rate
 PAPER_OVERRIDES = {
     "schedule": "paper", "pairs_per_step": 1, "epochs": 1.0, "steps": None, "warmup_steps": 0,
-    "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network",
+    "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network", "w_inter": 0.0,
+    "replay_images": 0,
     "dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
 }
 
@@ -44,7 +45,7 @@ class AdaptConfig:
     epochs: float = 4.0                # passes over all pairs (ignored when `steps` is set)
     steps: Optional[int] = None        # optimiser steps; None: ceil(epochs * pairs / pairs_per_step)
     # --- pseudo-labels
-    pseudo_labels: str = "fused"       # network: the teacher's mean-shift clusters of each view (paper) |
+    pseudo_labels: str = "geometric"   # network: the teacher's mean-shift clusters of each view (paper) |
                                        # geometric: table plane + 3D clustering of each view's depth |
                                        # fused: the teacher's and the geometric segments fused over the whole video
                                        # in 3D with the trajectory (mvss_geo.label_fusion) and rendered back |
@@ -66,6 +67,8 @@ class AdaptConfig:
     w_intra: float = 10.0
     w_intra_background: float = 10.0   # extra L_intra on the background pixels alone (paper: 0)
     background_intra_full_share: float = 0.8  # w_intra_background x min(1, plane share / this); 0 = constant
+    w_inter: float = 10.0              # UCN's inter-cluster loss on the associated pseudo-labels (paper: 0)
+    inter_delta: float = 0.5
     w_pose: float = 10.0               # sfm only
     tau: float = 0.5
     dense_anchors: int = 256
@@ -75,11 +78,11 @@ class AdaptConfig:
     intra_alpha: float = 0.02
     intra_pixels: int = 1000
     # --- replay against forgetting (adapt.mvss.replay): labelled pretrain-domain images, never the video's
-    replay_images: int = 0             # pretrain-domain images trained with their labels in every step (0: off)
+    replay_images: int = 4             # pretrain-domain images trained with their labels in every step (0: off)
     replay_weight: float = 1.0         # weight of their (pretraining) loss against the MVSS losses
     replay_scenes: int = 16            # pretrain scenes rendered for the replay pool (x 4 views)
     # --- optimiser: Adam, linear warm-up then cosine decay to lr * lr_final_fraction
-    lr: float = 1e-4
+    lr: float = 1e-3
     warmup_steps: int = 10
     lr_final_fraction: float = 0.1
     betas: tuple[float, float] = (0.9, 0.999)

@@ -40,7 +40,7 @@ import torch
 
 from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.clustering import mean_shift_cluster
-from adapt.losses import intra_cluster_loss
+from adapt.losses import inter_cluster_loss, intra_cluster_loss
 from adapt.mvss.config import AdaptConfig
 from adapt.mvss.losses import dense_loss, mvss_loss
 from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs
@@ -371,6 +371,9 @@ class MVSSTrainer:
             bg_only = torch.stack([torch.where(lab_r > 0, -1, lab_r), torch.where(lab_t > 0, -1, lab_t)])
             terms["intra_bg"] = (cfg.w_intra_background * bg_scale,
                                  intra_cluster_loss(emb, bg_only, cfg.intra_alpha, cfg.intra_pixels, generator=gen))
+        if cfg.w_inter > 0:
+            terms["inter"] = (cfg.w_inter, inter_cluster_loss(emb, torch.stack([lab_r, lab_t]), cfg.inter_delta,
+                                                              cfg.intra_pixels, generator=gen))
         if cfg.w_mvss > 0:
             terms["mvss"] = (cfg.w_mvss, mvss_loss(emb[0], emb[1], lab_r, lab_t, cfg.tau))
         if cfg.w_dense > 0:
