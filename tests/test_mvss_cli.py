@@ -65,7 +65,7 @@ def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
     assert load_segmenter(out / "checkpoint.pt").size == (64, 48)
     # unknown pose source -> a clear error and exit code 1
     rc = main(["adapt", str(scene), "--pose", "nosuch", "--weights", tiny_ckpt, "--out", str(tmp_path / "x"),
-               "--no-progress"])
+               "--gap", "3", "--no-progress"])
     assert rc == 1 and "nosuch" in capsys.readouterr().err
 
 
