@@ -51,7 +51,7 @@ class FusionConfig:
     """Options of the fusion (see the module docstring for where each acts)."""
 
     voxel_m: float = 0.01          # voxel edge
-    iou_threshold: float = 0.3     # Hungarian pairs below it are not paired
+    iou_threshold: float = 0.2     # Hungarian pairs below it are not paired
     containment: float = 0.5       # an unpaired segment with this share of its pixels on one instance joins it
     min_views: int = 3             # instances paired in fewer frames are dropped
     min_margin: float = 0.3        # (leading - runner-up) / all votes of a voxel, else uncertain
@@ -141,13 +141,18 @@ def resample_depth(depth_m: np.ndarray, K_depth: np.ndarray, K_out: np.ndarray, 
 
 
 def _pixel_points(depth_m: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """World points (float64, M x 3) of the pixels in `mask` (row-major order)."""
+    """World points (float32, M x 3) of the pixels in `mask` (row-major order)."""
+    f32 = np.float32
     vv, uu = np.nonzero(mask)
-    z = depth_m[vv, uu].astype(np.float64)
-    x = (uu - K[0, 2]) * z / K[0, 0]
-    y = (vv - K[1, 2]) * z / K[1, 1]
-    cam = np.stack([x, y, z], axis=1)
-    return cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    z = depth_m[vv, uu].astype(f32)
+    a = ((np.arange(mask.shape[1], dtype=f32) - f32(K[0, 2])) / f32(K[0, 0]))[uu]  # x / z
+    b = ((np.arange(mask.shape[0], dtype=f32) - f32(K[1, 2])) / f32(K[1, 1]))[vv]  # y / z
+    R = T_world_cam[:3, :3].astype(f32)
+    t = T_world_cam[:3, 3].astype(f32)
+    out = np.empty((len(z), 3), dtype=f32)
+    for k in range(3):
+        out[:, k] = (R[k, 0] * a + R[k, 1] * b + R[k, 2]) * z + t[k]
+    return out
 
 
 def _usable_depth(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
@@ -327,40 +332,47 @@ class LabelFusion:
         ok = _usable_depth(depth, cfg.max_depth_m) & (labels >= 0)
         if not ok.any():
             return self._skip(index, "no labelled pixel with depth")
-        lab = labels[ok].astype(np.int64)
         keys = voxel_keys(_pixel_points(depth, K, T, ok), cfg.voxel_m, where)
+        # One sort: pixels per (voxel, frame label) entry, in voxel order.
+        entry, count = np.unique((keys << _LABEL_BITS) | labels[ok].astype(np.int64), return_counts=True)
+        e_vox, e_lab = entry >> _LABEL_BITS, entry & _LABEL_MASK
+        start = np.flatnonzero(np.r_[True, e_vox[1:] != e_vox[:-1]])
+        vox = e_vox[start]
+        e_group = np.repeat(np.arange(len(vox)), np.diff(np.r_[start, len(e_vox)]))
+        seg_ids = np.unique(e_lab[e_lab >= 1])
 
-        # Associate the frame's segments with the map's instances, on the pixels the map covers.
-        vox, inv = np.unique(keys, return_inverse=True)
-        seg_ids = np.unique(lab[lab >= 1])
-        assign, paired, joined = self._associate(lab, inv, len(vox), self.votes.shares(vox), seg_ids)
+        # Associate the frame's segments with the map's instances, on the voxels the map covers.
+        assign, paired, joined = self._associate(e_group, e_lab, count, len(vox), self.votes.shares(vox), seg_ids)
         new = np.flatnonzero(assign < 0)
+        if len(self.views) - 1 + len(new) > _LABEL_MASK:
+            raise DataError(f"{where}: more than {_LABEL_MASK} instances started")
         assign[new] = np.arange(len(self.views), len(self.views) + len(new))
         self.views.extend([0] * len(new))
         for inst in np.unique(assign):
             self.views[int(inst)] += 1
 
         # Vote: one vote per view and voxel, shared among the labels of its pixels.
-        lut = np.zeros(int(lab.max()) + 1, dtype=np.int64)
+        lut = np.zeros(int(e_lab.max()) + 1, dtype=np.int64)
         lut[seg_ids] = assign
-        inst = lut[lab]
-        if len(self.views) - 1 > _LABEL_MASK:
-            raise DataError(f"{where}: more than {_LABEL_MASK} instances started")
-        vote, count = np.unique((keys << _LABEL_BITS) | inst, return_counts=True)
-        per_voxel = np.bincount(inv, minlength=len(vox))
-        w = count / per_voxel[np.searchsorted(vox, vote >> _LABEL_BITS)]
+        per_voxel = np.bincount(e_group, weights=count, minlength=len(vox))
+        w = count / per_voxel[e_group]
+        vote = (e_vox << _LABEL_BITS) | lut[e_lab]
+        if joined:  # several segments of one instance in a voxel: one entry
+            vote, where_ = np.unique(vote, return_inverse=True)
+            w = np.bincount(where_, weights=w)
         self.votes.add(vote, w.astype(np.float32))
-        rec = FrameFusion(index, True, "", seg_ids, assign.copy(), paired, joined, len(new), int(ok.sum()))
+        rec = FrameFusion(index, True, "", seg_ids, assign.copy(), paired, joined, len(new), int(count.sum()))
         self.frames.append(rec)
         return rec
 
-    def _associate(self, lab: np.ndarray, inv: np.ndarray, n_vox: int, shares: tuple, seg_ids: np.ndarray
-                   ) -> tuple[np.ndarray, int, int]:
+    def _associate(self, e_group: np.ndarray, e_lab: np.ndarray, e_count: np.ndarray, n_vox: int, shares: tuple,
+                   seg_ids: np.ndarray) -> tuple[np.ndarray, int, int]:
         """Raw instance id per segment (-1: start a new one), and how many were paired / joined.
 
-        Counts are soft: a pixel adds to instance j the share of j's votes in its voxel, so an
-        instance that is still a minority somewhere (a merge seen early, outvoted later) keeps its
-        evidence instead of losing every tie to the leading label.
+        The frame enters as (voxel, frame label, pixels) entries. Counts are soft: a pixel adds to
+        instance j the share of j's votes in its voxel, so an instance that is still a minority
+        somewhere (a merge seen early, outvoted later) keeps its evidence instead of losing every
+        tie to the leading label.
         """
         assign = np.full(len(seg_ids), -1, dtype=np.int64)
         n = len(self.views) - 1                                   # instances 1..n -> columns 0..n-1
@@ -368,27 +380,22 @@ class LabelFusion:
         if len(seg_ids) == 0 or n == 0 or len(group) == 0:
             return assign, 0, 0
         m = len(seg_ids)
-        s_idx = np.where(lab >= 1, np.searchsorted(seg_ids, lab), m)  # row m: background pixels
-        # pixels per (voxel, segment row)
-        sv, sv_count = np.unique(inv * (m + 1) + s_idx, return_counts=True)
-        sv_vox, sv_row = sv // (m + 1), sv % (m + 1)
-        # each (voxel, segment) pair meets each vote entry of its voxel
-        n_entries = np.bincount(group, minlength=n_vox)
-        first = np.cumsum(n_entries) - n_entries
-        rep = n_entries[sv_vox]
-        pair = np.repeat(np.arange(len(sv)), rep)
-        entry = first[sv_vox][pair] + np.arange(int(rep.sum())) - (np.cumsum(rep) - rep)[pair]
-        obj = label[entry] >= 1
-        pair, entry = pair[obj], entry[obj]
-        mass = sv_count[pair] * share[entry]
-        col = label[entry] - 1
-        rows = sv_row[pair]
-        inter = np.bincount(rows * n + col, weights=mass, minlength=(m + 1) * n).reshape(m + 1, n)
+        row = np.where(e_lab >= 1, np.searchsorted(seg_ids, e_lab), m)  # row m: background pixels
+        # each frame entry meets each vote entry of its voxel
+        n_votes = np.bincount(group, minlength=n_vox)
+        first = np.cumsum(n_votes) - n_votes
+        rep = n_votes[e_group]
+        pair = np.repeat(np.arange(len(e_group)), rep)
+        vote = first[e_group][pair] + np.arange(int(rep.sum())) - (np.cumsum(rep) - rep)[pair]
+        obj = label[vote] >= 1
+        pair, vote = pair[obj], vote[obj]
+        inter = np.bincount(row[pair] * n + (label[vote] - 1), weights=e_count[pair] * share[vote],
+                            minlength=(m + 1) * n).reshape(m + 1, n)
         area_j = inter.sum(axis=0)                                 # soft pixels of j, background rows included
         inter = inter[:m]
-        covered = n_entries[sv_vox] > 0
-        area_s_cov = np.bincount(sv_row[covered], weights=sv_count[covered], minlength=m + 1)[:m]
-        area_s = np.bincount(sv_row, weights=sv_count, minlength=m + 1)[:m]
+        covered = rep > 0
+        area_s_cov = np.bincount(row[covered], weights=e_count[covered], minlength=m + 1)[:m]
+        area_s = np.bincount(row, weights=e_count, minlength=m + 1)[:m]
         union = area_s_cov[:, None] + area_j[None, :] - inter
         with np.errstate(divide="ignore", invalid="ignore"):
             iou = np.where(union > 0, inter / union, 0.0)
