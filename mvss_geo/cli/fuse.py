@@ -193,7 +193,8 @@ def run(args: argparse.Namespace) -> int:
     all_px = lab_px + sum(f["ignored"] for f in per_frame)
     print(f"{summary['frames_fused']} of {len(seq)} frames fused: {fused.n_instances} instances "
           f"({len(fused.dropped)} dropped, seen in < {cfg.min_views} views), {100 * lab_px / max(all_px, 1):.1f} % "
-          f"of pixels labelled; {1000 * fused.seconds['lift_associate_vote'] / max(len(seq), 1):.0f} ms per frame; "
+          f"of pixels labelled; {1000 * fused.seconds['lift_associate_vote'] / max(len(seq), 1):.0f} ms per frame "
+          f"(reading and segmenting included); "
           f"{out}/labels, {out}/overlay, {ply}, {out}/summary.json")
     if fused.empty:
         print(f"warning: the fused map is empty: {fused.reason}")
