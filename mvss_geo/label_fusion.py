@@ -52,7 +52,7 @@ class FusionConfig:
 
     voxel_m: float = 0.01          # voxel edge
     iou_threshold: float = 0.2     # Hungarian pairs below it are not paired
-    containment: float = 0.5       # an unpaired segment with this share of its pixels on one instance joins it
+    containment: float = 0.5       # an unpaired segment with this share of its pixels on one instance joins it (1: off)
     min_views: int = 3             # instances paired in fewer frames are dropped
     min_margin: float = 0.3        # (leading - runner-up) / all votes of a voxel, else uncertain
     min_votes: float = 1.0         # views' worth of votes a voxel needs to be labelled

@@ -8,7 +8,7 @@ import pytest
 
 from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.geometry import scale_intrinsics
-from mvss_geo.label_fusion import (FusedLabels, FusionConfig, LabelFusion, fuse_labels, render_labels,
+from mvss_geo.label_fusion import (FusionConfig, LabelFusion, fuse_labels, render_labels,
                                    resample_depth, voxel_centres, voxel_keys)
 from mvss_geo.metrics.segmentation import segmentation_prf
 
