@@ -48,9 +48,13 @@ def poses_of(sequence, name: str, options: dict) -> tuple[np.ndarray, np.ndarray
             raise DataError(f"{sequence.name or sequence.path}: --pose gt needs the sequence's own poses; it has none")
         valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1)
         return gt, valid, ["" if v else "no pose" for v in valid]
+    from mvss_geo.errors import ConfigError
     from odometry.registry import create
 
-    source = create(name, **options)
+    try:
+        source = create(name, **options)
+    except TypeError as exc:  # a keyword the backend's constructor does not take
+        raise ConfigError(f"--pose {name} -o: {exc}") from None
     source.open3d_threads = 1  # the same trajectory on every run
     traj = source.track(sequence, progress=True)
     reasons = list(traj.reasons) or [""] * len(traj)
