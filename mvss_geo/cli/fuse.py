@@ -48,9 +48,13 @@ def poses_of(sequence, name: str, options: dict) -> tuple[np.ndarray, np.ndarray
             raise DataError(f"{sequence.name or sequence.path}: --pose gt needs the sequence's own poses; it has none")
         valid = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1)
         return gt, valid, ["" if v else "no pose" for v in valid]
+    from mvss_geo.errors import ConfigError
     from odometry.registry import create
 
-    source = create(name, **options)
+    try:
+        source = create(name, **options)
+    except TypeError as exc:  # a keyword the backend's constructor does not take
+        raise ConfigError(f"--pose {name} -o: {exc}") from None
     source.open3d_threads = 1  # the same trajectory on every run
     traj = source.track(sequence, progress=True)
     reasons = list(traj.reasons) or [""] * len(traj)
@@ -193,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
     all_px = lab_px + sum(f["ignored"] for f in per_frame)
     print(f"{summary['frames_fused']} of {len(seq)} frames fused: {fused.n_instances} instances "
           f"({len(fused.dropped)} dropped, seen in < {cfg.min_views} views), {100 * lab_px / max(all_px, 1):.1f} % "
-          f"of pixels labelled; {1000 * fused.seconds['lift_associate_vote'] / max(len(seq), 1):.0f} ms per frame; "
+          f"of pixels labelled; {1000 * fused.seconds['lift_associate_vote'] / max(len(seq), 1):.0f} ms per frame "
+          f"(reading and segmenting included); "
           f"{out}/labels, {out}/overlay, {ply}, {out}/summary.json")
     if fused.empty:
         print(f"warning: the fused map is empty: {fused.reason}")
