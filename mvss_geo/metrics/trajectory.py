@@ -6,7 +6,9 @@ Implemented here (evo is only the test oracle) and matching `evo_ape tum REF EST
   of the other within `max_diff` (evo `sync.associate_trajectories`, nearest_time);
 - alignment: Umeyama (1991) least squares of positions, SE(3) or Sim(3) (est -> ref);
 - ATE: statistics of ||p_ref - (s R p_est + t)||;
-- RPE: E_i = inv(inv(Q_i) Q_{i+d}) inv(P_i) P_{i+d} over pairs (0, d), (d, 2d), ...
+- RPE: E_i = inv(inv(Q_i) Q_{i+d}) inv(P_i) P_{i+d} over pairs (0, d), (d, 2d), ..., on poses whose
+  rotations are first projected to the nearest rotation (SVD), as evo's TUM quaternions are: a reference
+  stored with few digits (7-Scenes, det R = 0.99986) otherwise reads ~1 deg per frame from the rounding.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mvss_geo.errors import TrajectoryError
-from mvss_geo.geometry import rotation_angle, se3_inv
+from mvss_geo.geometry import se3_inv
 
 #: a trajectory argument: a TUM file, (timestamps (N,), poses N x 4 x 4), or poses N x 4 x 4 / positions N x 3
 TrajectoryLike = Union[str, Path, tuple, np.ndarray]
@@ -168,6 +170,22 @@ def associated_poses(ref: TrajectoryLike, est: TrajectoryLike, max_diff: float =
     return np.asarray(stamps)[ok], A[ok], B[ok]
 
 
+def nearest_rigid(T: np.ndarray) -> np.ndarray:
+    """... x 4 x 4 poses with their rotation blocks replaced by the nearest rotations (SVD projection)."""
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[..., :3, :3])
+    flip = np.linalg.det(U @ Vt) < 0
+    U[flip, :, -1] *= -1
+    T[..., :3, :3] = U @ Vt
+    return T
+
+
+def rotation_angle_deg(T: np.ndarray) -> np.ndarray:
+    """Rotation angles (degrees) of ... x 4 x 4 poses, measured on their nearest rotations."""
+    R = nearest_rigid(T)[..., :3, :3].reshape(-1, 3, 3)
+    return np.degrees(Rotation.from_matrix(R).magnitude()).reshape(np.shape(T)[:-2])
+
+
 # ---------------------------------------------------------------- alignment
 def umeyama(x: np.ndarray, y: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares (R, t, s) with y ~ s R x + t (Umeyama 1991).
@@ -259,6 +277,7 @@ def rpe(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 1, align: str = "
     if delta < 1:
         raise TrajectoryError(f"RPE delta must be >= 1 frame, got {delta}")
     _, A, B = associated_poses(ref, est, max_diff)
+    A, B = nearest_rigid(A), nearest_rigid(B)
     if align != "none":
         B, _, _ = align_trajectory(A, B, align)
     ids = np.arange(0, len(A), delta)
@@ -270,7 +289,7 @@ def rpe(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 1, align: str = "
     P = se3_inv(B[i]) @ B[j]
     E = se3_inv(Q) @ P
     return RPEResult(trans=Stats.of(np.linalg.norm(E[:, :3, 3], axis=1)),
-                     rot_deg=Stats.of(np.degrees(rotation_angle(E))), delta=delta, pairs=pairs)
+                     rot_deg=Stats.of(rotation_angle_deg(E)), delta=delta, pairs=pairs)
 
 
 @dataclass
@@ -299,12 +318,12 @@ def motion_ratios(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 20, max
     _, A, B = associated_poses(ref, est, max_diff)
     if len(A) <= delta:
         raise TrajectoryError(f"motion ratios with delta {delta} need more than {delta} associated poses, got {len(A)}")
+    A, B = nearest_rigid(A), nearest_rigid(B)  # reference poses are stored with few digits
     Q = se3_inv(A[:-delta]) @ A[delta:]
     P = se3_inv(B[:-delta]) @ B[delta:]
 
     def rotvec(T: np.ndarray) -> np.ndarray:
-        U, _, Vt = np.linalg.svd(T[:, :3, :3])  # reference poses are stored with few digits
-        return Rotation.from_matrix(U @ Vt).as_rotvec()
+        return Rotation.from_matrix(nearest_rigid(T)[:, :3, :3]).as_rotvec()
 
     rq, rp = rotvec(Q), rotvec(P)
     axes = tuple(float((rp[:, k] * rq[:, k]).sum() / max((rq[:, k] ** 2).sum(), 1e-18)) for k in range(3))
