@@ -26,7 +26,8 @@ from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import pose_difference, se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.registry import create, register
-from odometry.tracking import FrameToFrameSource, TrajectoryBuilder, initial_pose, input_problems, orthonormalize
+from odometry.tracking import (MOTION_REASON, FrameToFrameSource, TrajectoryBuilder, confirmed_jump, initial_pose,
+                               input_problems, invalid, motion_disagreement, orthonormalize)
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +174,7 @@ class PoseGraph(PoseSource):
         last_idx, last_frame = None, None
         prev_frame = None
         velocity = np.eye(4)
+        suspect = None  # measured pose of the last frame the motion check rejected (until a frame is tracked)
         anchor = create(self.anchor, **self.anchor_options).tracker() if self.anchor else None
         anchor_pose: dict[int, np.ndarray] = {}
         anchor_noise = gtsam.noiseModel.Robust.Create(
@@ -221,16 +223,29 @@ class PoseGraph(PoseSource):
                 gap = i - good_idx
                 rel = fe.register(cur, good_frame, se3_inv(est[good_idx]) @ pred, gap=gap)
                 ref = good_idx
-                if not rel.valid and last_idx not in (good_idx, None):
+                confirm = None
+                if rel.valid and fe.constant_velocity:
+                    T_cur = orthonormalize(est[ref] @ rel.T_b_a)
+                    why = motion_disagreement(pred, T_cur, gap, crit)
+                    if why and suspect is not None:
+                        confirm = fe.register(cur, last_frame, se3_inv(suspect) @ T_cur, gap=i - last_idx)
+                    if why and not confirmed_jump(T_cur, suspect, confirm or invalid("")):
+                        rel, measured = RelativePose(rel.T_b_a, False, rel.fitness, rel.information, why), T_cur
+                if not rel.valid and last_idx not in (good_idx, None) and not rel.reason.startswith(MOTION_REASON):
                     # re-anchor on the latest (flagged) frame after a real jump
                     rel2 = fe.register(cur, last_frame, se3_inv(est[last_idx]) @ pred, gap=i - last_idx)
-                    if rel2.valid:
+                    if rel2.valid and not (fe.constant_velocity and motion_disagreement(
+                            pred, orthonormalize(est[last_idx] @ rel2.T_b_a), gap, crit)):
                         rel, ref = rel2, last_idx
                 if rel.valid:
                     T_cur = orthonormalize(est[ref] @ rel.T_b_a)
                     add(new, i, ref, rel.T_b_a, self._noise(rel, "huber", np.sqrt(i - ref)), "seq")
+                    if confirm is not None and confirm.valid:  # the confirmed jump: tie the frame before too
+                        add(new, i, last_idx, confirm.T_b_a, self._noise(confirm, "huber"), "seq")
+                    suspect = None
                 else:
                     reason = rel.reason
+                    suspect = measured if rel.reason.startswith(MOTION_REASON) else None
                 last_idx, last_frame = i, cur
             if reason:
                 # No measurement: keep the prediction, tie the node with a weak motion prior, flag it.

@@ -46,12 +46,19 @@ class LossCriteria:
         max_translation_m / max_rotation_rad: largest believable motion between the
             two frames registered (a 'huge jump' beyond it is a failure); for
             non-consecutive frames the bounds are multiplied by the frame gap.
+        max_model_deviation_m / max_model_deviation_rad: largest believable difference between a
+            registration and the constant-velocity prediction, per frame since the last well-tracked
+            one (see `motion_disagreement`); 0 turns the check off.
     """
 
     min_valid_fraction: float = 0.05
     min_fitness: float = 0.3
     max_translation_m: float = 0.15
     max_rotation_rad: float = 0.35
+    # The references' own constant-velocity prediction error, 99th percentile: 14 mm / 0.8 deg
+    # (7-Scenes 0-299), 18 mm / 3.8 deg (tote, every 2nd frame); about 2.5x that.
+    max_model_deviation_m: float = 0.04
+    max_model_deviation_rad: float = 0.14
 
     def check(self, rel: RelativePose, gap: int = 1) -> RelativePose:
         """Return `rel` unchanged if it passes, else an invalid copy with the reason."""
@@ -70,6 +77,37 @@ class LossCriteria:
             return RelativePose(T, False, rel.fitness, rel.information,
                                 f"huge jump ({dt * 100:.1f} cm / {np.degrees(dr):.1f} deg)")
         return rel
+
+
+#: start of the reason given to a registration that `motion_disagreement` rejects
+MOTION_REASON = "disagrees with the motion model"
+
+
+def motion_disagreement(pred: np.ndarray, T: np.ndarray, gap: int, crit: LossCriteria) -> str:
+    """Why the pose `T` (world <- camera) is not believable against the motion model's prediction
+    `pred` ("" when it is): a registration that lands far outside the motion a hand-held camera makes
+    between `gap` frames (e.g. a frame from elsewhere in the video) passes its own checks but must
+    neither become the next registration's target nor seed the next guess."""
+    if crit.max_model_deviation_m <= 0 and crit.max_model_deviation_rad <= 0:
+        return ""
+    dt, dr = pose_difference(pred, T)
+    g = max(1, gap)
+    over_t = crit.max_model_deviation_m > 0 and dt > crit.max_model_deviation_m * g
+    over_r = crit.max_model_deviation_rad > 0 and dr > crit.max_model_deviation_rad * g
+    if over_t or over_r:
+        return f"{MOTION_REASON} ({dt * 100:.1f} cm / {np.degrees(dr):.1f} deg from the prediction)"
+    return ""
+
+
+def confirmed_jump(T_cur: np.ndarray, T_suspect: Optional[np.ndarray], rel_to_suspect: RelativePose,
+                   tol_m: float = 0.02, tol_rad: float = 0.05) -> bool:
+    """True when the previous frame's rejected measurement `T_suspect` and this frame's registration
+    against it (`rel_to_suspect`, T_suspect_cur) put this frame where `T_cur` does: two frames agree on
+    a motion the model did not predict, so the camera really moved there."""
+    if T_suspect is None or not rel_to_suspect.valid:
+        return False
+    dt, dr = pose_difference(T_suspect @ rel_to_suspect.T_b_a, T_cur)
+    return dt < tol_m and dr < tol_rad
 
 
 def projective_fitness(points_src: np.ndarray, T_tgt_src: np.ndarray, target: PreparedFrame,
@@ -174,6 +212,8 @@ class FrameToFrameSource(PoseSource):
     `track` registers each frame against the last frame that was tracked well,
     starting from the constant-velocity prediction; after a failure it tries the
     most recent frame with depth (so that tracking re-anchors after a real jump).
+    With `constant_velocity`, a result far from the prediction (`motion_disagreement`)
+    is flagged and not tracked on, unless the next frame confirms it (`confirmed_jump`).
 
     Args:
         downsample: integer image shrink factor applied before registration (K scaled).
@@ -254,6 +294,7 @@ class FrameToFrameSource(PoseSource):
         T_good = T_last = T_prev = T0
         velocity = np.eye(4)  # T_{k-1}_k of the last good step
         prev_frame: Optional[PreparedFrame] = None
+        suspect: Optional[np.ndarray] = None  # the previous frame's measured pose, if the motion check rejected it
         for i in tqdm(range(len(sequence)), disable=not progress, desc=self.name, unit="frame"):
             frame = sequence[i]
             t0 = time.perf_counter()
@@ -275,18 +316,29 @@ class FrameToFrameSource(PoseSource):
                 continue
             gap = i - good.index
             rel = self.register(cur, good, se3_inv(T_good) @ pred, gap=gap)
-            if not rel.valid and last is not good:
+            T_cur = orthonormalize(T_good @ rel.T_b_a) if rel.valid else pred
+            if rel.valid and self.constant_velocity:
+                why = motion_disagreement(pred, T_cur, gap, self.criteria)
+                if why and not confirmed_jump(T_cur, suspect, self.register(cur, last, se3_inv(suspect) @ T_cur)
+                                              if suspect is not None else invalid("")):
+                    rel = RelativePose(rel.T_b_a, False, rel.fitness, rel.information, why)
+                    measured = T_cur
+            if not rel.valid and last is not good and not rel.reason.startswith(MOTION_REASON):
                 rel2 = self.register(cur, last, se3_inv(T_last) @ pred, gap=i - last.index)
                 if rel2.valid:
-                    rel = RelativePose(T_last @ rel2.T_b_a, True, rel2.fitness, rel2.information)
-                    rel.T_b_a = se3_inv(T_good) @ rel.T_b_a  # express against `good` for the update below
+                    T2 = orthonormalize(T_last @ rel2.T_b_a)
+                    why = motion_disagreement(pred, T2, gap, self.criteria) if self.constant_velocity else ""
+                    if not why:
+                        rel, T_cur = RelativePose(se3_inv(T_good) @ T2, True, rel2.fitness, rel2.information), T2
+            suspect = None
             if rel.valid:
-                T_cur = orthonormalize(T_good @ rel.T_b_a)
                 velocity = se3_inv(T_prev) @ T_cur if gap == 1 else velocity
                 good, T_good = cur, T_cur
                 self._on_tracked(cur, T_cur)
                 out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)
             else:
+                if rel.reason.startswith(MOTION_REASON):
+                    suspect = measured
                 T_cur = pred
                 out.add(T_cur, False, "; ".join(r for r in (rel.reason, warn) if r), (time.perf_counter() - t0) * 1000)
             last, T_last = cur, T_cur
