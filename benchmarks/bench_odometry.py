@@ -1,27 +1,35 @@
-"""Benchmark of the geometric pose backends (issue 5).
+"""Benchmark of the geometric pose backends against plain Open3D odometry, by their WORST case.
 
-Per sequence and backend: ATE RMSE / max (SE(3)-aligned, against the sequence's
-ground truth), RPE per frame, median ms/frame, and the ratios against the plain
-Open3D tensor frame-to-frame Hybrid odometry (default criteria, identity init)
-measured in the same run. Frames are loaded into memory first, so the timings
-are the backends' own (no disk reads).
+Per sequence and backend: ATE RMSE / max (SE(3)-aligned, against the sequence's ground truth),
+RPE per frame, mean ms/frame, and the ratios against the baseline (plain Open3D tensor
+frame-to-frame Hybrid odometry, default criteria, identity init) measured in the same run. The
+headline table gives each backend's WORST ATE ratio over every sequence and window run, next to its
+mean ratio and its speed relative to the baseline. Frames are loaded into memory first, so the
+timings are the backends' own (no disk reads).
 
-    python benchmarks/bench_odometry.py                       # everything (long)
-    python benchmarks/bench_odometry.py --sequences kitchen-0-149 --backends baseline,posegraph
-    python benchmarks/bench_odometry.py --quick               # 60 kitchen frames, a smoke run
+    python benchmarks/bench_odometry.py --sequences real --backends baseline,kiss,posegraph --open3d-threads 1
+    python benchmarks/bench_odometry.py --sequences kitchen-0-99,tote --backends baseline,posegraph
+    python benchmarks/bench_odometry.py --summary runs/odometry/a.json runs/odometry/b.json   # merge runs
+    python benchmarks/bench_odometry.py --quick               # 60 frames per sequence, a smoke run
 
-Sequences: kitchen (7-Scenes redkitchen 0-299), kitchen-0-149 (the tuning part),
-kitchen-150-299, tote (50 frames, estimated reference poses), synth / synth1 (a 256-frame
-synthetic `target` scene of mvss_geo.synth, seed 0 / 1, written once to --synth-dir
-(seed 1: --synth-dir + "_seed1")).
+Sequences (comma-separated, or a preset):
+  kitchen-A-B    7-Scenes redkitchen frames A..B (inclusive); `kitchen` = kitchen-0-299
+  tote           the 50-frame tote sample (estimated reference poses)
+  synth, synth1  a 256-frame synthetic `target` scene (realistic depth noise) of mvss_geo.synth, seed 0 / 1,
+                 rendered once into --synth-dir (seed 1: --synth-dir + "_seed1")
+  synth-fast     every 4th frame of synth (4x the motion per frame)
+  synth-repeat   synth with every 8th frame's depth and colour a copy of the previous frame (stale sensor frames)
+  presets: windows = kitchen-0-99,kitchen-100-199,kitchen-200-299,kitchen-0-149,kitchen-150-299,kitchen;
+           real = windows,tote; synthetic = synth,synth1,synth-fast,synth-repeat; all = real,synthetic
 
-ms/frame: median and mean of the backend's per-frame times (posegraph's keyframes and its
-final Levenberg-Marquardt make the mean the honest throughput); fps = 1000 / mean;
-time/base = mean / the baseline's mean.
+fps = 1000 / mean ms per frame (posegraph's keyframes and its final Levenberg-Marquardt make the mean
+the honest throughput); speed/base = the baseline's mean ms / the backend's (>= 1: at least as fast).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import platform
 import sys
@@ -33,9 +41,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MVSS_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
-#: the Intensity-only front end of `posegraph-intensity` (and of fusion's default first source)
-INTENSITY_FRONTEND = {"downsample": 2, "source_stride": 2, "method": "Intensity"}
-
 #: label -> (backend, options)
 BACKENDS = {
     # plain Open3D: its own rgbd_odometry_multi_scale (nearest-pixel target lookup), default criteria
@@ -44,75 +49,84 @@ BACKENDS = {
     "rgbd": ("rgbd", {}),
     # the consecutive-edge front end of `posegraph` (its DEFAULT_FRONTEND), run on its own
     "rgbd-320": ("rgbd", {"downsample": 2, "source_stride": 2}),
-    "rgbd-320-o3d": ("rgbd", {"downsample": 2, "engine": "open3d", "criteria_iterations": [20, 10, 5]}),
-    "rgbd-intensity": ("rgbd", {"method": "Intensity"}),
     "icp": ("icp", {}),
-    "icp-local": ("icp", {"local_model": True}),
     "kiss": ("kiss", {}),
     "model": ("model", {}),
-    "model-320": ("model", {"downsample": 2}),
-    # Open3D's raycast as is (no half-voxel compensation): the earlier `model`
-    "model-o3d": ("model", {"raycast_offset_voxels": 0.0}),
     "posegraph": ("posegraph", {}),
-    "posegraph-kiss": ("posegraph", {"anchor": "kiss", "anchor_options": {"pixel_stride": 2}}),
-    "posegraph-640": ("posegraph", {"frontend_options": {"downsample": 1}}),
-    "posegraph-loop": ("posegraph", {"loop_closure": True}),
-    "posegraph-kf3": ("posegraph", {"keyframe_every": 3}),
-    # Intensity registrations for consecutive and keyframe edges: depth warps the image, no depth residual
-    "posegraph-intensity": ("posegraph", {"frontend_options": INTENSITY_FRONTEND}),
-    # late fusion (odometry/fusion.py): the Intensity graph + frame-to-model at 320x240, 1.5x the sigmas (its defaults)
     "fusion": ("fusion", {}),
-    # the same with frame-to-model at 640x480
-    "fusion-model640": ("fusion", {"sources": [["posegraph", {"frontend_options": INTENSITY_FRONTEND}, 1.0], ["model", {}, 1.5]]}),
-    # the default (Hybrid) graph as the photometric source
-    "fusion-hybrid": ("fusion", {"sources": [["posegraph", {}, 1.0], ["model", {"downsample": 2}, 1.5]]}),
-    "posegraph-intensity-kf3": ("posegraph", {"keyframe_every": 3, "frontend_options": INTENSITY_FRONTEND}),
-    "posegraph-kf4": ("posegraph", {"keyframe_every": 4}),
-    "posegraph-kf5": ("posegraph", {"keyframe_every": 5}),
-    # faster keyframe edges (5 iterations per level, x2 target): ~24 instead of ~20 fps
-    "posegraph-fastkf": ("posegraph", {"keyframe_frontend_options": {"downsample": 1, "source_stride": [1, 1, 2],
-                                                                     "target_upsample": [1, 2, 2],
-                                                                     "criteria_iterations": [5, 5, 5]}}),
 }
-DEFAULT_BACKENDS = "baseline,rgbd,rgbd-320,icp,icp-local,kiss,model,posegraph"
-SEQUENCES = ("kitchen", "kitchen-0-149", "kitchen-150-299", "tote", "synth", "synth1")
+DEFAULT_BACKENDS = "baseline,rgbd,icp,kiss,model,posegraph"
+WINDOWS = "kitchen-0-99,kitchen-100-199,kitchen-200-299,kitchen-0-149,kitchen-150-299,kitchen"
+PRESETS = {"windows": WINDOWS, "real": WINDOWS + ",tote", "synthetic": "synth,synth1,synth-fast,synth-repeat"}
+PRESETS["all"] = PRESETS["real"] + "," + PRESETS["synthetic"]
 
 
-def load_sequence(name: str, synth_dir: Path, quick: bool):
+def expand(names: str) -> list[str]:
+    """Comma-separated sequence names with presets expanded (order kept, duplicates dropped)."""
+    out: list[str] = []
+    for n in (s.strip() for s in names.split(",")):
+        for m in (PRESETS[n].split(",") if n in PRESETS else [n] if n else []):
+            if m not in out:
+                out.append(m)
+    return out
+
+
+def _synth_sequence(seed: int, synth_dir: Path):
+    from mvss_geo.datasets import open_sequence
+
+    if seed:
+        synth_dir = synth_dir.with_name(synth_dir.name + f"_seed{seed}")
+    if not any(synth_dir.glob("scenes/scene_*/*/COMPLETE")):
+        from mvss_geo.datasets.graspnet_writer import write_dataset
+        from mvss_geo.synth import SynthConfig
+
+        print(f"rendering the synthetic target scene (seed {seed}) into {synth_dir} (once) ...", flush=True)
+        write_dataset(synth_dir, SynthConfig.for_domain("target"), scenes=1, frames=256, seed=seed, split="all")
+    scene = sorted(synth_dir.glob("scenes/scene_*"))[0]
+    cams = [c for c in sorted(scene.iterdir()) if (c / "rgb").is_dir()]
+    return open_sequence(cams[0])
+
+
+def load_sequence(name: str, synth_dir: Path, quick: bool = False):
     """An InMemorySequence of the named benchmark sequence (frames decoded up front)."""
     from mvss_geo.datasets import SubsetSequence, open_sequence
     from mvss_geo.frame import InMemorySequence
 
+    repeat = False
     if name.startswith("kitchen"):
         seq = open_sequence(SHARED / "7scenes-redkitchen")
-        lo, hi = (0, 300) if name == "kitchen" else map(int, name.split("-")[1:])
-        if quick:
-            hi = min(hi, lo + 60)
-        seq = SubsetSequence(seq, range(lo, hi))
+        parts = name.split("-")[1:]
+        if not parts:
+            lo, hi = 0, 299
+        elif len(parts) == 2 and all(p.isdigit() for p in parts):
+            lo, hi = map(int, parts)
+        else:
+            raise SystemExit(f"sequence {name!r}: expected kitchen-A-B (frames A..B)")
+        if not 0 <= lo < hi < len(seq):
+            raise SystemExit(f"sequence {name!r}: frames {lo}..{hi} outside 0..{len(seq) - 1}")
+        idx = range(lo, hi + 1)
     elif name == "tote":
         seq = open_sequence(SHARED / "tote-sample")
-    elif name in ("synth", "synth1"):
-        seed = 0 if name == "synth" else 1
-        if seed:
-            synth_dir = synth_dir.with_name(synth_dir.name + f"_seed{seed}")
-        if not any(synth_dir.glob("scenes/scene_*/*/COMPLETE")):
-            from mvss_geo.datasets.graspnet_writer import write_dataset
-            from mvss_geo.synth import SynthConfig
-
-            print(f"rendering the synthetic target scene (seed {seed}) into {synth_dir} (once) ...", flush=True)
-            write_dataset(synth_dir, SynthConfig.for_domain("target"), scenes=1, frames=256, seed=seed, split="all")
-        scene = sorted(synth_dir.glob("scenes/scene_*"))[0]
-        cams = [c for c in sorted(scene.iterdir()) if (c / "rgb").is_dir()]
-        seq = open_sequence(cams[0])
-        if quick:
-            seq = SubsetSequence(seq, range(0, 60))
+        idx = range(len(seq))
+    elif name in ("synth", "synth1", "synth-fast", "synth-repeat"):
+        seq = _synth_sequence(1 if name == "synth1" else 0, synth_dir)
+        idx = range(0, len(seq), 4 if name == "synth-fast" else 1)
+        repeat = name == "synth-repeat"
     else:
-        raise SystemExit(f"unknown sequence {name!r}; choose from {', '.join(SEQUENCES)}")
+        raise SystemExit(f"unknown sequence {name!r}; see --help")
+    if quick:
+        idx = idx[:60]
+    seq = SubsetSequence(seq, list(idx))
     frames = [seq[i] for i in range(len(seq))]
+    if repeat:  # a stale sensor frame: the previous images again, under this frame's time and reference pose
+        for k in range(8, len(frames), 8):
+            frames[k] = dataclasses.replace(frames[k - 1], timestamp=frames[k].timestamp,
+                                            T_world_cam=frames[k].T_world_cam, name=frames[k].name)
     return InMemorySequence(frames=frames, name=name)
 
 
 def run_one(seq, label: str) -> dict:
+    from mvss_geo.errors import TrajectoryError
     from mvss_geo.metrics import ate, rpe
     from odometry.registry import create
 
@@ -121,56 +135,98 @@ def run_one(seq, label: str) -> dict:
     t0 = time.perf_counter()
     traj = src.track(seq)
     wall = time.perf_counter() - t0
-    gt = seq.gt_poses
-    from mvss_geo.errors import TrajectoryError
-
     nan = float("nan")
     try:
-        a = ate(gt, traj.T_world_cam, align="se3")
-        r = rpe(gt, traj.T_world_cam, delta=1)
+        a = ate(seq.gt_poses, traj.T_world_cam, align="se3")
+        r = rpe(seq.gt_poses, traj.T_world_cam, delta=1)
         err = (a.rmse, a.stats.max, r.trans.rmse, r.rot_deg.rmse)
     except TrajectoryError as exc:  # e.g. every frame lost: nothing to align
         err = (nan, nan, nan, nan)
         print(f"   {label}: {exc}", flush=True)
     ms = np.asarray(traj.ms_per_frame)
-    row = {"label": label, "backend": backend, "options": options, "frames": len(traj),
-           "ate_rmse_m": err[0], "ate_max_m": err[1], "rpe_trans_rmse_m": err[2],
-           "rpe_rot_rmse_deg": err[3], "ms_median": float(np.median(ms)), "ms_mean": float(ms.mean()),
-           "wall_s": wall, "unreliable": len(traj.unreliable),
-           "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20]}
-    edges = getattr(src, "edges", None)
-    if edges:
-        row["edges"] = {k: sum(1 for e in edges if e[2] == k) for k in ("seq", "key", "loop", "weak", "anchor")}
-    return row
+    return {"label": label, "backend": backend, "options": options, "frames": len(traj),
+            "ate_rmse_m": err[0], "ate_max_m": err[1], "rpe_trans_rmse_m": err[2],
+            "rpe_rot_rmse_deg": err[3], "ms_median": float(np.median(ms)), "ms_mean": float(ms.mean()),
+            "wall_s": wall, "unreliable": len(traj.unreliable),
+            "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20]}
+
+
+def _fmt_table(head: list[str], cells: list[list[str]], markdown: bool) -> str:
+    if markdown:
+        return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+                         + ["| " + " | ".join(c) + " |" for c in cells])
+    w = [max(len(h), *(len(c[k]) for c in cells)) if cells else len(h) for k, h in enumerate(head)]
+    line = lambda c: "  ".join(x.rjust(w[k]) if k > 1 else x.ljust(w[k]) for k, x in enumerate(c))  # noqa: E731
+    return "\n".join([line(head)] + [line(c) for c in cells])
 
 
 def table(rows: list[dict], markdown: bool = False) -> str:
-    head = ["sequence", "backend", "ATE rmse cm", "ATE max cm", "RPE mm", "RPE deg", "ms median", "ms mean",
-            "fps", "ATE/base", "time/base", "unrel."]
+    """One line per (sequence, backend)."""
+    head = ["sequence", "backend", "ATE rmse cm", "ATE max cm", "RPE mm", "RPE deg", "ms mean", "fps",
+            "ATE/base", "speed/base", "unrel."]
+    cells = [[r["sequence"], r["label"], f"{r['ate_rmse_m'] * 100:.2f}", f"{r['ate_max_m'] * 100:.2f}",
+              f"{r['rpe_trans_rmse_m'] * 1000:.2f}", f"{r['rpe_rot_rmse_deg']:.3f}", f"{r['ms_mean']:.1f}",
+              f"{1000 / r['ms_mean']:.1f}", f"{r.get('ate_ratio', float('nan')):.2f}",
+              f"{r.get('speed_ratio', float('nan')):.2f}", str(r["unreliable"])] for r in rows]
+    return _fmt_table(head, cells, markdown)
+
+
+def summary(rows: list[dict]) -> list[dict]:
+    """Per backend: worst and mean ATE ratio to the baseline over every sequence it ran, and speed."""
     out = []
-    for r in rows:
-        out.append([r["sequence"], r["label"], f"{r['ate_rmse_m'] * 100:.2f}", f"{r['ate_max_m'] * 100:.2f}",
-                    f"{r['rpe_trans_rmse_m'] * 1000:.2f}", f"{r['rpe_rot_rmse_deg']:.3f}", f"{r['ms_median']:.1f}",
-                    f"{r['ms_mean']:.1f}", f"{1000 / r['ms_mean']:.1f}", f"{r.get('ate_ratio', float('nan')):.2f}",
-                    f"{r.get('time_ratio', float('nan')):.2f}", str(r["unreliable"])])
-    if markdown:
-        return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-                         + ["| " + " | ".join(c) + " |" for c in out])
-    w = [max(len(h), *(len(c[k]) for c in out)) for k, h in enumerate(head)]
-    line = lambda c: "  ".join(x.rjust(w[k]) if k > 1 else x.ljust(w[k]) for k, x in enumerate(c))  # noqa: E731
-    return "\n".join([line(head)] + [line(c) for c in out])
+    for label in dict.fromkeys(r["label"] for r in rows):
+        mine = [r for r in rows if r["label"] == label and np.isfinite(r.get("ate_ratio", np.nan))]
+        if not mine:
+            continue
+        ratios = np.array([r["ate_ratio"] for r in mine])
+        worst = mine[int(np.argmax(ratios))]
+        speed = np.array([r["speed_ratio"] for r in mine])
+        out.append({"label": label, "sequences": len(mine), "worst_ratio": float(ratios.max()),
+                    "worst_on": worst["sequence"], "mean_ratio": float(ratios.mean()),
+                    "worse_than_base": [r["sequence"] for r in mine if r["ate_ratio"] > 1.0],
+                    "speed_min": float(speed.min()), "speed_median": float(np.median(speed)),
+                    "mean_ate_cm": float(np.mean([r["ate_rmse_m"] for r in mine]) * 100)})
+    return sorted(out, key=lambda s: s["worst_ratio"])
+
+
+def summary_table(rows: list[dict], markdown: bool = False) -> str:
+    head = ["backend", "seqs", "WORST ATE/base", "on", "mean ATE/base", "mean ATE cm", "speed/base min",
+            "speed/base median", "worse than base on"]
+    cells = [[s["label"], str(s["sequences"]), f"{s['worst_ratio']:.2f}", s["worst_on"], f"{s['mean_ratio']:.2f}",
+              f"{s['mean_ate_cm']:.2f}", f"{s['speed_min']:.2f}", f"{s['speed_median']:.2f}",
+              ",".join(s["worse_than_base"]) or "-"] for s in summary(rows)]
+    return _fmt_table(head, cells, markdown)
+
+
+def write_outputs(out: Path, cmd: str, machine: dict, rows: list[dict]) -> None:
+    from mvss_geo.io_utils import atomic_write_json, atomic_write_text
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out, {"command": cmd, "machine": machine, "rows": rows, "summary": summary(rows)})
+    md = (f"`{cmd}`\n\nmachine: {machine}\n\n## Worst case per backend\n\n{summary_table(rows, True)}\n\n"
+          f"## Per sequence\n\n{table(rows, True)}\n")
+    atomic_write_text(out.with_suffix(".md"), md)
+    print(f"\nwritten {out} and {out.with_suffix('.md')}")
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sequences", default="kitchen,kitchen-0-149,kitchen-150-299,tote,synth")
+    p.add_argument("--sequences", default="real", help="sequence names or presets (see above)")
     p.add_argument("--backends", default=DEFAULT_BACKENDS, help=f"labels from: {', '.join(BACKENDS)}")
     p.add_argument("--out", default=str(ROOT / "runs" / "odometry" / "bench.json"))
     p.add_argument("--synth-dir", default=str(ROOT / "runs" / "odometry" / "synth_target"))
     p.add_argument("--quick", action="store_true", help="60 frames per sequence")
     p.add_argument("--open3d-threads", type=int, default=0,
                    help="Open3D thread limit of every backend (0: all cores, the backends' default; 1: reproducible)")
+    p.add_argument("--summary", nargs="+", metavar="JSON",
+                   help="run nothing: merge the rows of earlier runs' JSON files and print the tables")
     args = p.parse_args(argv)
+    cmd = "python benchmarks/bench_odometry.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.summary:
+        rows = [r for f in args.summary for r in json.loads(Path(f).read_text())["rows"]]
+        print(table(rows) + "\n\n" + summary_table(rows))
+        write_outputs(Path(args.out), cmd, {"merged": args.summary}, rows)
+        return 0
     from odometry.base import PoseSource
 
     PoseSource.open3d_threads = args.open3d_threads
@@ -180,13 +236,11 @@ def main(argv=None) -> int:
     unknown = [b for b in labels if b not in BACKENDS]
     if unknown:
         raise SystemExit(f"unknown backend label(s) {unknown}; choose from {', '.join(BACKENDS)}")
-    from mvss_geo.io_utils import atomic_write_json, atomic_write_text
-
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
                "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "open3d_threads": args.open3d_threads,
                "load_avg_start": os.getloadavg()}
     rows = []
-    for name in [s.strip() for s in args.sequences.split(",") if s.strip()]:
+    for name in expand(args.sequences):
         seq = load_sequence(name, Path(args.synth_dir), args.quick)
         print(f"== {name}: {len(seq)} frames, {seq[0].width}x{seq[0].height}", flush=True)
         base = None
@@ -196,19 +250,13 @@ def main(argv=None) -> int:
             if label == "baseline":
                 base = row
             row["ate_ratio"] = row["ate_rmse_m"] / base["ate_rmse_m"]
-            row["time_ratio"] = row["ms_mean"] / base["ms_mean"]
+            row["speed_ratio"] = base["ms_mean"] / row["ms_mean"]
             rows.append(row)
             print(table([row]).splitlines()[1], flush=True)
         del seq
     machine["load_avg_end"] = os.getloadavg()
-    print()
-    print(table(rows))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = "python benchmarks/bench_odometry.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    atomic_write_json(out, {"command": cmd, "machine": machine, "rows": rows})
-    atomic_write_text(out.with_suffix(".md"), f"`{cmd}`\n\nmachine: {machine}\n\n{table(rows, markdown=True)}\n")
-    print(f"\nwritten {out} and {out.with_suffix('.md')}")
+    print("\n" + table(rows) + "\n\n" + summary_table(rows))
+    write_outputs(Path(args.out), cmd, machine, rows)
     return 0
 
 
