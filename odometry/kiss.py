@@ -12,6 +12,7 @@ from typing import Optional
 
 import numpy as np
 
+from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import scale_motion, se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
@@ -21,7 +22,7 @@ from odometry.tracking import (LossCriteria, TrajectoryBuilder, initial_pose, in
                                projective_fitness)
 
 
-def kiss_config(voxel_size: float = 0.05, max_range: float = 4.0, min_range: float = 0.2,
+def kiss_config(voxel_size: float, max_range: float = 4.0, min_range: float = 0.2,
                 initial_threshold: float = 0.1, min_motion_th: float = 0.005, max_points_per_voxel: int = 20,
                 max_num_threads: int = 0):
     """A KISSConfig for a depth camera (deskew off; voxel size must be set when built in code)."""
@@ -44,32 +45,57 @@ class KissOdometry(PoseSource):
     """KISS-ICP on depth clouds.
 
     Args:
-        voxel_size: map voxel (m); the registered points are subsampled at 1.5x this.
+        voxel_size: map voxel (m), or None: `voxel_per_depth` x the median depth of the first frame
+            (KISS-ICP's own rule scales the voxel with the sensor's range, max_range / 100; for a depth
+            camera the scene's depth is the range that matters: ~5 cm on a kitchen 2 m away, ~1 cm on a
+            tote 0.4 m away). The registered points are subsampled at 1.5x the voxel.
+        voxel_per_depth: the factor of that rule.
         max_range, min_range: depth range used (m).
         initial_threshold, min_motion_th: KISS adaptive-threshold settings for small motions.
-        pixel_stride: back-project every n-th pixel (KISS voxelises anyway).
-        criteria: LossCriteria (min_valid_fraction, max jump; KISS has no fitness).
+        downsample: depth shrunk by this factor first, as the mean of the valid pixels of each block
+            (Kinect depth noise grows with the square of the depth: the mean halves it at 2).
+        pixel_stride: then back-project every n-th pixel (KISS voxelises anyway).
+        max_num_threads: KISS's registration threads (0 = all cores).
+        criteria: LossCriteria (min_valid_fraction, max jump, and a projective fitness of at least
+            0.1: correct registrations on sparse close-range depth score 0.2-0.3).
     """
 
-    def __init__(self, voxel_size: float = 0.05, max_range: float = 4.0, min_range: float = 0.2,
-                 initial_threshold: float = 0.1, min_motion_th: float = 0.005, pixel_stride: int = 2,
-                 max_num_threads: int = 0, criteria: Optional[LossCriteria | dict] = None):
-        self.config = kiss_config(voxel_size, max_range, min_range, initial_threshold, min_motion_th,
-                                  max_num_threads=max_num_threads)
+    def __init__(self, voxel_size: Optional[float] = None, voxel_per_depth: float = 0.025, max_range: float = 4.0,
+                 min_range: float = 0.2, initial_threshold: float = 0.1, min_motion_th: float = 0.005,
+                 downsample: int = 2, pixel_stride: int = 1, max_num_threads: int = 0,
+                 criteria: Optional[LossCriteria | dict] = None):
+        if voxel_size is not None and not voxel_size > 0:
+            raise ConfigError(f"kiss: voxel_size must be > 0 or None, got {voxel_size}")
+        if not voxel_per_depth > 0 or int(downsample) < 1 or int(pixel_stride) < 1:
+            raise ConfigError("kiss: voxel_per_depth must be > 0, downsample and pixel_stride >= 1")
+        self.voxel_size = None if voxel_size is None else float(voxel_size)
+        self.voxel_per_depth = float(voxel_per_depth)
+        self._kiss_args = dict(max_range=max_range, min_range=min_range, initial_threshold=initial_threshold,
+                               min_motion_th=min_motion_th, max_num_threads=max_num_threads)
         self.pixel_stride = int(pixel_stride)
+        self.downsample = int(downsample)
         self.max_range = float(max_range)
-        self.criteria = LossCriteria(**criteria) if isinstance(criteria, dict) else (criteria or LossCriteria())
+        if isinstance(criteria, dict):
+            criteria = LossCriteria(**{"min_fitness": 0.1, **criteria})
+        self.criteria = criteria or LossCriteria(min_fitness=0.1)
 
     # Fitness here is projective (share of registered points that agree with the last
     # good frame's depth within 3 cm), see odometry.tracking.projective_fitness.
 
-    def _new(self):
+    def voxel_for(self, frame: PreparedFrame) -> float:
+        """The map voxel used for a sequence whose first frame is `frame`."""
+        if self.voxel_size is not None:
+            return self.voxel_size
+        d = frame.depth_m[frame.depth_m > 0]
+        return float(np.clip(self.voxel_per_depth * np.median(d), 0.005, 0.2)) if d.size else 0.05
+
+    def _new(self, first: PreparedFrame):
         from kiss_icp.kiss_icp import KissICP
 
-        return KissICP(self.config)
+        return KissICP(kiss_config(self.voxel_for(first), **self._kiss_args))
 
     def prepare(self, frame: RGBDFrame, index: int = -1) -> PreparedFrame:
-        return prepare(frame, downsample=1, depth_max=self.max_range, index=index)
+        return prepare(frame, downsample=self.downsample, depth_max=self.max_range, index=index)
 
     def _step(self, kiss, points: np.ndarray, check_gap: int = 1, reference: Optional[tuple] = None
               ) -> tuple[np.ndarray, str]:
@@ -111,7 +137,7 @@ class KissOdometry(PoseSource):
         for f in (pa, pb):
             if f.valid_fraction < self.criteria.min_valid_fraction:
                 return invalid(f"no valid depth in frame {f.name} ({f.valid_fraction * 100:.1f} %)")
-        kiss = self._new()
+        kiss = self._new(pa)
         self._step(kiss, pa.points(self.pixel_stride))
         if init_T_b_a is not None:
             kiss.last_delta = se3_inv(np.asarray(init_T_b_a, dtype=np.float64))
@@ -121,7 +147,7 @@ class KissOdometry(PoseSource):
         return RelativePose(orthonormalize(se3_inv(pose)), True)
 
     def tracker(self) -> "KissTracker":
-        """A stateful frame-by-frame tracker (used by `track` and by `posegraph`'s anchor)."""
+        """A stateful frame-by-frame tracker (used by `track`)."""
         return KissTracker(self)
 
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
@@ -155,12 +181,14 @@ class KissTracker:
 
     def __init__(self, source: KissOdometry):
         self.source = source
-        self.kiss = source._new()
+        self.kiss = None  # made on the first frame (its voxel follows that frame's depth)
         self.index = -1
         self.last_good = 0
         self.good = None
 
     def step(self, cur: PreparedFrame, block: str = "") -> tuple[np.ndarray, str]:
+        if self.kiss is None:
+            self.kiss = self.source._new(cur)
         kiss = self.kiss
         self.index += 1
         i = self.index

@@ -1,0 +1,42 @@
+"""benchmarks/bench_odometry.py: sequence presets, windows, and the worst-ratio summary."""
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_odometry", ROOT / "benchmarks" / "bench_odometry.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_presets_expand_without_duplicates():
+    b = _bench()
+    names = b.expand("real,kitchen-0-99,synth")
+    assert names[:3] == ["kitchen-0-99", "kitchen-100-199", "kitchen-200-299"]
+    assert names.count("kitchen-0-99") == 1 and "tote" in names and names[-1] == "synth"
+
+
+def test_summary_headline_is_the_worst_ratio():
+    rows = [{"sequence": s, "label": lab, "ate_rmse_m": a, "ate_ratio": a / base, "speed_ratio": sp}
+            for s, base in (("s1", 0.02), ("s2", 0.01))
+            for lab, a, sp in (("baseline", base, 1.0), ("x", base * (0.2 if s == "s1" else 1.5), 2.0))]
+    by = {s["label"]: s for s in _bench().summary(rows)}
+    assert by["x"]["worst_ratio"] == pytest.approx(1.5) and by["x"]["worst_on"] == "s2"
+    assert by["x"]["mean_ratio"] == pytest.approx(0.85) and by["x"]["worse_than_base"] == ["s2"]
+    assert by["baseline"]["worst_ratio"] == pytest.approx(1.0)
+
+
+def test_kitchen_window_is_inclusive_and_checked(shared_data):
+    b = _bench()
+    seq = b.load_sequence("kitchen-10-14", ROOT / "runs" / "unused")
+    assert len(seq) == 5 and np.isfinite(seq.gt_poses).all()
+    with pytest.raises(SystemExit, match="outside"):
+        b.load_sequence("kitchen-10-5000", ROOT / "runs" / "unused")
