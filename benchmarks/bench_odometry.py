@@ -171,6 +171,17 @@ def table(rows: list[dict], markdown: bool = False) -> str:
     return _fmt_table(head, cells, markdown)
 
 
+def pivot_table(rows: list[dict], markdown: bool = False) -> str:
+    """ATE RMSE cm (ratio to the baseline) with one line per sequence and one column per backend."""
+    labels = list(dict.fromkeys(r["label"] for r in rows))
+    seqs = list(dict.fromkeys(r["sequence"] for r in rows))
+    at = {(r["sequence"], r["label"]): r for r in rows}
+    cells = [[s, str(at[(s, labels[0])]["frames"]) if (s, labels[0]) in at else ""]
+             + [f"{at[(s, b)]['ate_rmse_m'] * 100:.2f} ({at[(s, b)]['ate_ratio']:.2f})" if (s, b) in at else "-"
+                for b in labels] for s in seqs]
+    return _fmt_table(["sequence", "frames"] + labels, cells, markdown)
+
+
 def summary(rows: list[dict]) -> list[dict]:
     """Per backend: worst and mean ATE ratio to the baseline over every sequence it ran, and speed."""
     out = []
@@ -204,7 +215,7 @@ def write_outputs(out: Path, cmd: str, machine: dict, rows: list[dict]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out, {"command": cmd, "machine": machine, "rows": rows, "summary": summary(rows)})
     md = (f"`{cmd}`\n\nmachine: {machine}\n\n## Worst case per backend\n\n{summary_table(rows, True)}\n\n"
-          f"## Per sequence\n\n{table(rows, True)}\n")
+          f"## ATE cm (ratio to the baseline)\n\n{pivot_table(rows, True)}\n\n## Per sequence\n\n{table(rows, True)}\n")
     atomic_write_text(out.with_suffix(".md"), md)
     print(f"\nwritten {out} and {out.with_suffix('.md')}")
 
@@ -224,7 +235,7 @@ def main(argv=None) -> int:
     cmd = "python benchmarks/bench_odometry.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.summary:
         rows = [r for f in args.summary for r in json.loads(Path(f).read_text())["rows"]]
-        print(table(rows) + "\n\n" + summary_table(rows))
+        print(table(rows) + "\n\n" + pivot_table(rows) + "\n\n" + summary_table(rows))
         write_outputs(Path(args.out), cmd, {"merged": args.summary}, rows)
         return 0
     from odometry.base import PoseSource
@@ -255,7 +266,7 @@ def main(argv=None) -> int:
             print(table([row]).splitlines()[1], flush=True)
         del seq
     machine["load_avg_end"] = os.getloadavg()
-    print("\n" + table(rows) + "\n\n" + summary_table(rows))
+    print("\n" + table(rows) + "\n\n" + pivot_table(rows) + "\n\n" + summary_table(rows))
     write_outputs(Path(args.out), cmd, machine, rows)
     return 0
 

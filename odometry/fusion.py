@@ -12,7 +12,7 @@ Why: sources that fail differently average out. On the 7-Scenes kitchen the
 photometric graph (`posegraph` with Intensity edges) turns 9-13 % less than the
 reference while the depth-only frame-to-model tracker (`model`) turns with it but
 slides sideways over a few hundred frames; fused, each holds what the other lets go
-(docs/odometry.md, "Ninth session"). The cost is the sum of the sources' costs.
+(docs/odometry.md). The cost is the sum of the sources' costs.
 """
 from __future__ import annotations
 

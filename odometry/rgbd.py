@@ -36,18 +36,15 @@ class RGBDOdometry(FrameToFrameSource):
     engine "pyramid" (default): per-frame pyramids built once (odometry.pyramid), the
     one-iteration kernels driven level by level, target images upsampled for a sub-pixel
     lookup (Open3D's kernels read the NEAREST target pixel: ~1 mm / 0.1 deg bias per pair on
-    exact data, which was the old front end's 4-11 cm drift on the synthetic scenes). engine
+    exact data, centimetres of drift along a smooth synthetic arc). engine
     "open3d": `rgbd_odometry_multi_scale` as is (the benchmark's baseline).
 
     Args:
         method: "Hybrid" (depth + intensity), "Intensity" or "PointToPlane" (always engine open3d:
             its residual is continuous, nothing to gain).
-        criteria_iterations: iterations per pyramid level, COARSEST FIRST (measured at
-            320x240: 20 iterations on the first entry cost ~1/4 of 20 on the last). Open3D's default (10, 5, 3) stops early at the finest
-            level: the path comes out ~5 % short (REFERENCE 6). Fewer coarse iterations, e.g.
-            (6, 6, 5), cost ~1/3 less but broke the Intensity pair test and `posegraph` on the
-            tote (1.6 against 0.9 cm): not used. With the pyramid engine, (8, 5, 8) cost the tote
-            0.66 -> 1.45 cm as well (its steps are larger: every 2nd frame).
+        criteria_iterations: iterations per pyramid level, COARSEST FIRST (a coarse iteration costs
+            ~1/4 of a fine one). Open3D's default (10, 5, 3) stops early at the finest level (paths
+            ~5 % short); fewer coarse iterations cost the tote, whose steps are larger.
         engine: "pyramid" or "open3d" (see above).
         target_upsample: per level (coarsest first), the factor by which the target's images are
             bilinearly upsampled; None = x4 at the finest level, x2 at the next, x1 above. Finest x2:
@@ -58,7 +55,7 @@ class RGBDOdometry(FrameToFrameSource):
         convergence: (m, rad): a level stops when an iteration moves the pose by less than both
             (0 = run every iteration, as Open3D's loop in practice does).
         intensity_weight: weight of the Hybrid's intensity term relative to Open3D's (grey and its
-            Huber delta scaled by its square root). 4 helped the kitchen and hurt the tote: 1.
+            Huber delta scaled by its square root); see docs/odometry.md for why 1.
         downsample: run at 1/downsample resolution (K scaled); 2 = 320x240 for VGA input.
         depth_max: clip depth beyond this (m).
         depth_outlier_trunc, depth_huber_delta, intensity_huber_delta: Open3D loss parameters.
