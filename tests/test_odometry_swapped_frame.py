@@ -1,4 +1,4 @@
-"""A frame from elsewhere in the video (a 7-Scenes frame replaced by the frame 35 steps later, ~9 cm
+"""A frame from elsewhere in the video (a 7-Scenes frame replaced by the frame 35 steps later, 13 cm
 away): its registration may pass every check of its own, but it disagrees with the motion model, so it
 is flagged, does not seed the next guess, and the rest of the trajectory stays as good as a clean run."""
 from __future__ import annotations
@@ -35,7 +35,6 @@ def sequences(shared_data):
 def test_swapped_frame_flagged_and_rest_unharmed(sequences, name, options):
     clean, swapped = sequences
     gt = clean.gt_poses
-    jump = np.linalg.norm(gt[SWAP + AHEAD - 0][:3, 3] - gt[SWAP][:3, 3]) if len(gt) > SWAP + AHEAD else None
     ref = create(name, **options).track(clean)
     traj = create(name, **options).track(swapped)
     flagged = dict(traj.unreliable)
@@ -44,6 +43,6 @@ def test_swapped_frame_flagged_and_rest_unharmed(sequences, name, options):
     rest = [i for i in range(N) if i != SWAP]
     ate_clean = ate(gt[rest], ref.T_world_cam[rest], align="se3").rmse
     ate_swapped = ate(gt[rest], traj.T_world_cam[rest], align="se3").rmse
-    assert ate_swapped <= 2 * ate_clean + 1e-4, (ate_swapped, ate_clean, jump)
+    assert ate_swapped <= 2 * ate_clean + 1e-4, (ate_swapped, ate_clean)
     # the flagged frame keeps a prediction near its neighbours, never an identity pose
     assert np.linalg.norm(traj.T_world_cam[SWAP][:3, 3] - traj.T_world_cam[SWAP - 1][:3, 3]) < 0.03
