@@ -34,7 +34,7 @@ from mvss_geo.synth.renderer import Render, render_scene_iter
 log = logging.getLogger(__name__)
 
 #: split -> first scene id, per domain
-SPLITS = {"target": {"adapt": 0, "heldout": 100}, "pretrain": {"train": 0}}
+SPLITS = {"target": {"adapt": 0, "heldout": 100}, "clutter": {"adapt": 0, "heldout": 100}, "pretrain": {"train": 0}}
 PNG_LEVEL = 1
 CAMERA = "kinect"
 #: bumped when the same seed and config render different images; recorded with every scene
@@ -43,7 +43,7 @@ GENERATOR_VERSION = 5
 
 def scene_seed(seed: int, domain: str, scene_id: int) -> int:
     """Seed of scene `scene_id` of a dataset generated with `seed` (distinct per domain)."""
-    code = {"pretrain": 1, "target": 2}[domain]
+    code = {"pretrain": 1, "target": 2, "clutter": 3}[domain]
     return int(np.random.SeedSequence([int(seed), code, int(scene_id)]).generate_state(1)[0])
 
 
@@ -62,7 +62,9 @@ def split_scene_ids(domain: str, split: str, n: int) -> list[int]:
 
 
 def split_of(domain: str, scene_id: int) -> str:
-    return "heldout" if domain == "target" and scene_id >= 100 else ("adapt" if domain == "target" else "train")
+    if domain == "pretrain":
+        return "train"
+    return "heldout" if scene_id >= 100 else "adapt"
 
 
 def _write_bytes(path: Path, data: bytes) -> None:

@@ -1,6 +1,6 @@
 """Generator configuration: one frozen dataclass whose fields are the knobs of the domain gap.
 
-`SynthConfig.for_domain("pretrain" | "target", **overrides)` gives the defaults of a domain;
+`SynthConfig.for_domain("pretrain" | "target" | "clutter", **overrides)` gives the defaults of a domain;
 `cfg.replace(...)` changes knobs; `SynthConfig.from_dict` rejects unknown keys.
 Ranges are (low, high) tuples sampled uniformly per scene (lighting, layout) or per frame (sensor).
 """
@@ -15,12 +15,21 @@ from typing import Any
 from mvss_geo.errors import ConfigError
 
 #: every object family the generator can build (see mvss_geo/synth/shapes.py)
-ALL_FAMILIES = ("box", "cylinder", "can", "bottle", "mug", "sphere", "cone", "bowl", "torus", "capsule", "book")
+ALL_FAMILIES = ("box", "cylinder", "can", "bottle", "mug", "sphere", "cone", "bowl", "torus", "capsule", "book",
+                "plate")
 #: TOD-like: simple primitives
 PRETRAIN_FAMILIES = ("box", "cylinder", "sphere", "cone")
 #: GraspNet-like: household compositions (plus boxes, which GraspNet has plenty of)
 TARGET_FAMILIES = ("box", "can", "bottle", "mug", "bowl", "torus", "capsule", "book")
-DOMAINS = ("pretrain", "target")
+#: GraspNet-like objects in contact: the target families plus plates (flat objects lie and lean)
+CLUTTER_FAMILIES = TARGET_FAMILIES + ("plate",)
+DOMAINS = ("pretrain", "target", "clutter")
+#: object placement: apart on the table with some tangent footprints ("scatter"), or in contact ("clutter",
+#: mvss_geo/synth/clutter.py: touching, stacked, leaning, packed in a tray)
+LAYOUTS = ("scatter", "clutter")
+#: knobs of the contact layout; left out of the digest at their defaults, so the digests of configurations
+#: that do not use them do not depend on them
+CLUTTER_KNOBS = ("layout", "tray_prob", "tray_objects", "flat_objects", "stack_prob", "lean_prob")
 #: kinds of camera path: a smooth orbit arc (GraspNet-like) or independent random views (TOD-like)
 TRAJECTORIES = ("arc", "random")
 
@@ -41,6 +50,12 @@ class SynthConfig:
     max_objects: int = 12
     touch_prob: float = 0.35          # chance an object is placed tangent to an earlier one
     clutter_half_extent_m: tuple[float, float] = (0.22, 0.17)  # half size (x, y) of the area objects stand in
+    layout: str = "scatter"           # "scatter" or "clutter" (objects in contact; the knobs below)
+    tray_prob: float = 0.0            # clutter: chance of an open tray (an object) with objects packed into it
+    tray_objects: Range = (2.0, 4.0)  # clutter: objects packed into the tray
+    flat_objects: Range = (1.0, 3.0)  # clutter: books and plates lying flat on the table (placed first)
+    stack_prob: float = 0.0           # clutter: chance an object is dropped onto an earlier object's top face
+    lean_prob: float = 0.0            # clutter: chance an object is a book or plate leaning on an earlier object
     # --- appearance
     textures: bool = True             # procedural textures on objects
     texture_prob: float = 0.85        # share of object parts that get a texture (when textures)
@@ -86,6 +101,11 @@ class SynthConfig:
         unknown = [f for f in self.families if f not in ALL_FAMILIES]
         if unknown or not self.families:
             raise ConfigError(f"synth config: unknown or empty families {unknown or self.families}; known: {ALL_FAMILIES}")
+        if self.layout not in LAYOUTS:
+            raise ConfigError(f"synth config: layout must be one of {LAYOUTS}, got {self.layout!r}")
+        for name in ("touch_prob", "tray_prob", "stack_prob", "lean_prob", "texture_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"synth config: {name} must be in [0, 1], got {getattr(self, name)}")
         if self.trajectory not in TRAJECTORIES:
             raise ConfigError(f"synth config: trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
         if not 1 <= self.min_objects <= self.max_objects <= 30:
@@ -101,9 +121,13 @@ class SynthConfig:
     # ------------------------------------------------------------ builders
     @classmethod
     def for_domain(cls, domain: str, **overrides: Any) -> "SynthConfig":
-        """Defaults of `domain` ("pretrain": TOD-like, "target": GraspNet-like), then `overrides`."""
+        """Defaults of `domain` ("pretrain": TOD-like, "target": GraspNet-like, "clutter": the target's
+        appearance, sensor and camera with the objects in contact), then `overrides`."""
         if domain == "target":
             base: dict[str, Any] = {}
+        elif domain == "clutter":
+            base = dict(families=CLUTTER_FAMILIES, layout="clutter", min_objects=7, max_objects=12, touch_prob=0.85,
+                        clutter_half_extent_m=(0.15, 0.11), tray_prob=0.5, stack_prob=0.3, lean_prob=0.15)
         elif domain == "pretrain":
             base = dict(
                 families=PRETRAIN_FAMILIES, textures=False, table_texture=False,
@@ -135,4 +159,9 @@ class SynthConfig:
 
     def digest(self) -> str:
         """Short stable hash of the configuration (recorded next to written data)."""
-        return hashlib.sha1(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:12]
+        d = self.to_dict()
+        defaults = SynthConfig().to_dict()
+        for k in CLUTTER_KNOBS:
+            if d[k] == defaults[k]:
+                del d[k]
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]

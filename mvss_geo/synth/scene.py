@@ -1,5 +1,7 @@
 """Scene sampling: a table, a floor, 4-12 objects resting on the table with random yaw, materials, light.
 
+With `layout="clutter"` the objects are placed in contact instead (mvss_geo/synth/clutter.py).
+
 World frame = table frame: the table top is the plane z = 0, z up, the clutter is
 centred on the origin. Everything is drawn from one numpy Generator seeded with the scene
 seed, so a seed gives the same scene every time.
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from mvss_geo.synth.clutter import place_clutter
 from mvss_geo.synth.config import SynthConfig
 from mvss_geo.synth.shapes import BUILDERS, footprint_radius
 from mvss_geo.synth.textures import CHECKER, FLAT, LABEL, NOISE, STRIPES, Material
@@ -37,7 +40,7 @@ class SceneObject:
     instance: int            # label value, 1..N
     family: str
     parts: list[ScenePart]
-    position: np.ndarray     # (3,) world position of the local origin (z = LIFT_M: on the table)
+    position: np.ndarray     # (3,) world position of the local origin (z = LIFT_M on the table, higher stacked)
     yaw: float               # radians
     radius: float            # footprint radius (m)
 
@@ -129,11 +132,21 @@ def _place(radius: float, placed: list[SceneObject], rng: np.random.Generator, c
     return xy  # crowded: accept an overlap rather than lose the object
 
 
+def _clutter_objects(config: SynthConfig, rng: np.random.Generator) -> list[SceneObject]:
+    """Objects in contact (mvss_geo/synth/clutter.py), then their materials."""
+    objects = []
+    for i, p in enumerate(place_clutter(config, rng, LIFT_M)):
+        body = _colour(rng, config)
+        parts = [ScenePart(m, _object_material(role, m, body, rng, config)) for m, role in p.parts]
+        objects.append(SceneObject(i + 1, p.family, parts, p.position, p.yaw, footprint_radius(p.parts)))
+    return objects
+
+
 def sample_scene(config: SynthConfig, seed: int) -> Scene:
     """Draw a complete scene (objects, materials, lighting) from `seed`."""
     rng = np.random.default_rng([int(seed), 0])
-    n = int(rng.integers(config.min_objects, config.max_objects + 1))
-    objects: list[SceneObject] = []
+    objects: list[SceneObject] = _clutter_objects(config, rng) if config.layout == "clutter" else []
+    n = int(rng.integers(config.min_objects, config.max_objects + 1)) if config.layout == "scatter" else 0
     for i in range(n):
         family = str(config.families[int(rng.integers(len(config.families)))])
         raw = BUILDERS[family](rng)

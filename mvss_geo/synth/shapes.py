@@ -110,6 +110,12 @@ def book(rng: np.random.Generator) -> list[Part]:
     return [(cover, "label_x")]  # a printed band across the cover
 
 
+def plate(rng: np.random.Generator) -> list[Part]:
+    """A plate or saucer lying flat: a shallow disc with a printed rim band."""
+    r, h = _u(rng, 0.07, 0.125), _u(rng, 0.01, 0.02)
+    return [(_cylinder(r, h, res=32), "label_x")]
+
+
 def _rot_x(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
@@ -123,7 +129,7 @@ def _rot_y(a: float) -> np.ndarray:
 #: family name -> builder(rng) -> parts in the local frame
 BUILDERS: dict[str, Callable[[np.random.Generator], list[Part]]] = {
     "box": box, "cylinder": cylinder, "can": can, "bottle": bottle, "mug": mug, "sphere": sphere,
-    "cone": cone, "bowl": bowl, "torus": torus, "capsule": capsule, "book": book,
+    "cone": cone, "bowl": bowl, "torus": torus, "capsule": capsule, "book": book, "plate": plate,
 }
 
 

@@ -1,0 +1,459 @@
+"""Contact layout of the clutter domain: objects that touch, lean, stack two high and fill a tray.
+
+No physics engine. A height field of the clutter area (cells of CELL_M) holds the top of everything
+placed so far; an object in a given orientation has height maps of its underside and its top
+(vertical rays through its meshes, Open3D RaycastingScene) on the same cell grid, its origin on a
+cell corner. With them:
+
+- *drop*: the object rests where its underside first meets the height field (table, tray floor,
+  an earlier object's top face), GAP_M above it;
+- *slide*: an object resting on the table or the tray floor steps towards a neighbour or a wall
+  and stops before it would have to rise: it touches;
+- *lean*: a book or plate standing on its edge tilts about that edge towards a neighbour until it
+  would meet it;
+- *stack*: a drop onto an earlier object is kept when a quarter of the underside rests on top
+  faces and its centre lies over them, at most two high (SceneObject-level 2).
+
+In every column an object lies above everything placed before it, so no two objects
+interpenetrate: the underside maps are widened by one cell (minimum filter) and the top maps by
+two (maximum filter), which keeps at least about a cell sideways and GAP_M vertically between
+the true surfaces (tests check it with 1 mm voxels). Every random choice comes from the scene's
+generator, so a seed gives the same layout.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+from dataclasses import dataclass, field
+from typing import Optional
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from mvss_geo.synth.config import SynthConfig
+from mvss_geo.synth.shapes import BUILDERS, Part
+
+log = logging.getLogger(__name__)
+
+#: height-field cell (m)
+CELL_M = 0.002
+#: vertical clearance between an object's underside and what it rests on (m)
+GAP_M = 0.002
+#: underside cells within this of the supporting surface count as resting on it (m)
+CONTACT_TOL_M = 0.003
+#: share of the underside that must rest on top faces for a stacked object to stay
+SUPPORT_SHARE = 0.25
+#: stacked at most this high (1: on the table or leaning, 2: on an object or in the tray)
+MAX_LEVEL = 2
+#: families that lie flat on the table, and that stand on an edge to lean on a neighbour
+FLAT_FAMILIES = ("book", "plate")
+#: tilts tried for a leaning object (degrees from upright; refined by bisection)
+LEAN_DEG = np.arange(5.0, 46.0, 5.0)
+EMPTY = 10.0
+G = o3d.geometry.TriangleMesh
+
+
+@dataclass
+class Placed:
+    """An object of the layout: parts in its local frame (z up, yaw and position applied by the scene)."""
+
+    family: str
+    parts: list[Part]
+    position: np.ndarray       # (3,) world position of the local origin
+    yaw: float
+    level: int                 # 1: on the table or leaning, 2: on an object or in the tray
+    mode: str                  # "tray", "flat", "packed", "stack", "lean", "touch", "free"
+    support: tuple[int, ...] = field(default=())   # indices of objects it rests or leans on
+
+
+@dataclass
+class _Maps:
+    """Height maps of one orientation of an object on a (2m x 2m)-cell grid centred on its origin."""
+
+    m: int
+    bottom: np.ndarray         # underside height above the origin (EMPTY where there is no surface)
+    top: Optional[np.ndarray]  # top height (-EMPTY where there is no surface); None if not asked for
+    valid: np.ndarray          # cells with a surface
+    centre: tuple[float, float]  # mean cell (row, col) of the underside, relative to the origin cell
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def _transformed(parts: list[Part], R: np.ndarray) -> list[Part]:
+    """Copies of `parts` rotated by R about the origin."""
+    return [(copy.deepcopy(mesh).rotate(R, center=(0, 0, 0)), role) for mesh, role in parts]
+
+
+def _vertices(parts: list[Part]) -> np.ndarray:
+    return np.concatenate([np.asarray(m.vertices) for m, _ in parts])
+
+
+class Shape:
+    """An object's parts with a ray-casting scene of them, built once: height maps in any orientation."""
+
+    def __init__(self, parts: list[Part]):
+        self.parts = parts
+        self.vertices = _vertices(parts)
+        self._rc = o3d.t.geometry.RaycastingScene()
+        for mesh, _ in parts:
+            self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+
+    def maps(self, R: np.ndarray, top: bool = True) -> "_Maps":
+        """Underside and (unless top=False) top height maps of the parts rotated by R (cell centres at
+        (k + 1/2) CELL_M). The vertical rays are turned into the parts' frame instead of turning the meshes."""
+        v = self.vertices @ R.T
+        m = int(np.ceil(np.abs(v[:, :2]).max() / CELL_M)) + 3
+        k = ((np.arange(-m, m) + 0.5) * CELL_M).astype(np.float32)
+        n = (2 * m) ** 2
+        lo, hi = float(v[:, 2].min()) - 1.0, float(v[:, 2].max()) + 1.0
+        origins = np.empty((2 * n, 3), np.float32)
+        origins[:n, 0] = origins[n:, 0] = np.tile(k, 2 * m)    # x along columns
+        origins[:n, 1] = origins[n:, 1] = np.repeat(k, 2 * m)  # y along rows
+        origins[:n, 2], origins[n:, 2] = lo, hi
+        count = 2 * n if top else n
+        rays = np.empty((count, 6), np.float32)
+        rays[:, :3] = origins[:count] @ R.astype(np.float32)     # R^T @ origin, row-wise
+        rays[:n, 3:] = R[2].astype(np.float32)                   # R^T @ (0, 0, 1): upwards
+        rays[n:, 3:] = -R[2].astype(np.float32)                  # downwards
+        t = self._rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        hit = np.isfinite(t[:n]).reshape(2 * m, 2 * m)
+        bottom = np.where(hit, lo + t[:n].reshape(2 * m, 2 * m), EMPTY).astype(np.float32)
+        bottom = cv2.erode(bottom, np.ones((3, 3), np.uint8))
+        up = None
+        if top:
+            up = np.where(hit, hi - t[n:].reshape(2 * m, 2 * m), -EMPTY).astype(np.float32)
+            up = cv2.dilate(up, np.ones((5, 5), np.uint8))
+        rows, cols = np.nonzero(hit)
+        return _Maps(m, bottom, up, bottom < EMPTY / 2, (float(rows.mean()) - m + 0.5, float(cols.mean()) - m + 0.5))
+
+
+class HeightField:
+    """Top surface of everything placed so far over the clutter area, and which object it belongs to."""
+
+    def __init__(self, half_extent: tuple[float, float], margin: float = 0.4):
+        self.gx, self.gy = half_extent[0] + margin, half_extent[1] + margin
+        self.nx, self.ny = int(np.ceil(2 * self.gx / CELL_M)), int(np.ceil(2 * self.gy / CELL_M))
+        self.top = np.full((self.ny, self.nx), -EMPTY, np.float32)
+        self.owner = np.full((self.ny, self.nx), -1, np.int32)
+
+    def node(self, xy: np.ndarray) -> tuple[int, int]:
+        return int(round((xy[1] + self.gy) / CELL_M)), int(round((xy[0] + self.gx) / CELL_M))
+
+    def xy(self, node: tuple[int, int]) -> np.ndarray:
+        return np.array([node[1] * CELL_M - self.gx, node[0] * CELL_M - self.gy])
+
+    def fits(self, maps: _Maps, node: tuple[int, int]) -> bool:
+        i, j = node
+        return maps.m <= i <= self.ny - maps.m and maps.m <= j <= self.nx - maps.m
+
+    def _window(self, a: np.ndarray, maps: _Maps, node: tuple[int, int]) -> np.ndarray:
+        i, j = node
+        return a[i - maps.m:i + maps.m, j - maps.m:j + maps.m]
+
+    def clearance(self, maps: _Maps, node: tuple[int, int]) -> float:
+        """Lowest origin height at which the object clears everything placed (plus GAP_M)."""
+        region = self._window(self.top, maps, node)
+        return float((region - maps.bottom)[maps.valid].max()) + GAP_M
+
+    def rest(self, maps: _Maps, node: tuple[int, int], lift: float) -> float:
+        """Origin height of the object dropped at `node`: on what is below, or on the table at `lift`."""
+        return max(lift, self.clearance(maps, node))
+
+    def support(self, maps: _Maps, node: tuple[int, int], z: float) -> tuple[float, bool, np.ndarray]:
+        """(share of the underside resting on objects, centre over them, the objects) for an object at z."""
+        region = self._window(self.top, maps, node)
+        owner = self._window(self.owner, maps, node)
+        contact = maps.valid & (region - maps.bottom + GAP_M >= z - CONTACT_TOL_M) & (owner >= 0)
+        if not contact.any():
+            return 0.0, False, np.zeros(0, int)
+        rows, cols = np.nonzero(contact)
+        ci, cj = maps.centre[0] + maps.m, maps.centre[1] + maps.m
+        centred = rows.min() <= ci <= rows.max() and cols.min() <= cj <= cols.max()
+        return float(contact.sum() / maps.valid.sum()), bool(centred), np.unique(owner[contact])
+
+    def add(self, maps: _Maps, node: tuple[int, int], z: float, index: int) -> None:
+        region = self._window(self.top, maps, node)
+        owner = self._window(self.owner, maps, node)
+        new = maps.top + z
+        higher = new > region
+        region[higher] = new[higher]
+        owner[higher] = index
+
+
+def tray(rng: np.random.Generator) -> list[Part]:
+    """An open tray or box: a floor and four walls, inner size 18-28 x 13-20 cm, 3.5-7 cm high."""
+    w, d = float(rng.uniform(0.18, 0.28)), float(rng.uniform(0.13, 0.2))
+    h, t = float(rng.uniform(0.035, 0.07)), 0.006
+    W, D = w + 2 * t, d + 2 * t
+    mesh = G.create_box(W, D, t).translate((-W / 2, -D / 2, 0.0))
+    for sx, sy, px, py in ((W, t, -W / 2, -D / 2), (W, t, -W / 2, D / 2 - t),
+                           (t, D, -W / 2, -D / 2), (t, D, W / 2 - t, -D / 2)):
+        mesh += G.create_box(sx, sy, h).translate((px, py, 0.0))
+    return [(mesh, "body")]
+
+
+def _standing(parts: list[Part], role_map: dict[str, str]) -> list[Part]:
+    """A flat object (thin along z) stood on an edge: thin along x, its +x bottom edge at the origin."""
+    up = _transformed(parts, _rot_y(np.pi / 2))
+    v = _vertices(up)
+    shift = np.array([-v[:, 0].max(), -(v[:, 1].min() + v[:, 1].max()) / 2, -v[:, 2].min()])
+    return [(m.translate(shift), role_map.get(r, r)) for m, r in up]
+
+
+def _grounded(parts: list[Part]) -> list[Part]:
+    """Parts moved so that their lowest point is at z = 0."""
+    z0 = _vertices(parts)[:, 2].min()
+    return [(m.translate((0, 0, -z0)), r) for m, r in parts]
+
+
+class _Layout:
+    """Places objects one by one into a HeightField (see the module docstring)."""
+
+    def __init__(self, config: SynthConfig, rng: np.random.Generator, lift: float):
+        self.cfg, self.rng, self.lift = config, rng, lift
+        self.hx, self.hy = config.clutter_half_extent_m
+        self.field = HeightField((self.hx, self.hy))
+        self.placed: list[Placed] = []
+        self.radius: list[float] = []
+
+    # ------------------------------------------------------------ helpers
+    def _random_node(self, scale: float = 1.0) -> tuple[int, int]:
+        xy = self.rng.uniform([-self.hx * scale, -self.hy * scale], [self.hx * scale, self.hy * scale])
+        return self.field.node(xy)
+
+    def _in_area(self, node: tuple[int, int]) -> bool:
+        x, y = self.field.xy(node)
+        return abs(x) <= self.hx + 0.08 and abs(y) <= self.hy + 0.08
+
+    def _ray_start(self, other: int, maps: _Maps, d: np.ndarray) -> tuple[tuple[int, int], int]:
+        """A node beyond earlier object `other` in direction d (row, col), and the steps back to its centre."""
+        reach = int((self.radius[other] + maps.m * CELL_M) / CELL_M) + 4
+        centre = self.field.node(self.placed[other].position[:2])
+        return (int(round(centre[0] + reach * d[0])), int(round(centre[1] + reach * d[1]))), reach
+
+    def _stable(self, maps: _Maps, node: tuple[int, int], z: float) -> Optional[tuple[int, ...]]:
+        """Supporting objects of a drop that did not reach the table, or None when it would not stay."""
+        share, centred, owners = self.field.support(maps, node, z)
+        if share < SUPPORT_SHARE or not centred or not len(owners):
+            return None
+        if any(self.placed[o].mode == "lean" for o in owners):
+            return None
+        if 1 + max(self.placed[o].level for o in owners) > MAX_LEVEL:
+            return None
+        return tuple(int(o) for o in owners)
+
+    def _commit(self, family: str, parts: list[Part], maps: _Maps, yaw: float, node: tuple[int, int], z: float,
+                mode: str, support: tuple[int, ...] = ()) -> None:
+        index = len(self.placed)
+        stacked = mode in ("stack", "packed")
+        level = 1 + max(self.placed[o].level for o in support) if stacked else 1
+        xy = self.field.xy(node)
+        self.field.add(maps, node, z, index)
+        self.placed.append(Placed(family, parts, np.array([xy[0], xy[1], z]), yaw, level, mode, support))
+        v = _vertices(parts)
+        self.radius.append(float(np.hypot(v[:, 0], v[:, 1]).max()))
+
+    def _slide(self, maps: _Maps, start: tuple[int, int], direction: np.ndarray, steps: int,
+               floor: float) -> Optional[tuple[tuple[int, int], float]]:
+        """Step from `start` along `direction` (unit, in cells) while the object stays at height `floor`;
+        the last free node, or None when the start is not free there or nothing is met."""
+        if not self.field.fits(maps, start) or abs(self.field.rest(maps, start, self.lift) - floor) > 1e-6:
+            return None
+        prev = start
+        for k in range(1, steps + 1):
+            node = (int(round(start[0] + k * direction[0])), int(round(start[1] + k * direction[1])))
+            if node == prev:
+                continue
+            if not self.field.fits(maps, node):
+                return None
+            if self.field.rest(maps, node, self.lift) > floor + 1e-6:
+                return prev, floor
+            prev = node
+        return None
+
+    # ------------------------------------------------------------ placement modes
+    def drop_free(self, family: str, shape: Shape, mode: str = "free", scale: float = 1.0,
+                  table_only: bool = False, tries: int = 40) -> bool:
+        """At random places in the area: on the table, or (unless table_only) stably on earlier objects."""
+        for attempt in range(tries):
+            if attempt % 10 == 0:
+                yaw = float(self.rng.uniform(0, 2 * np.pi))
+                maps = shape.maps(_rot_z(yaw))
+            node = self._random_node(scale * (1 + 0.02 * attempt))
+            if not self.field.fits(maps, node):
+                continue
+            z = self.field.rest(maps, node, self.lift)
+            if z <= self.lift + 1e-6:
+                self._commit(family, shape.parts, maps, yaw, node, z, mode)
+                return True
+            support = None if table_only else self._stable(maps, node, z)
+            if support is not None:
+                self._commit(family, shape.parts, maps, yaw, node, z, "stack", support)
+                return True
+        return False
+
+    def touch(self, family: str, shape: Shape, tries: int = 8) -> bool:
+        """On the table, slid against an earlier object from a random side."""
+        for attempt in range(tries):
+            if attempt % 4 == 0:
+                yaw = float(self.rng.uniform(0, 2 * np.pi))
+                maps = shape.maps(_rot_z(yaw))
+            other = int(self.rng.integers(len(self.placed)))
+            phi = float(self.rng.uniform(0, 2 * np.pi))
+            d = np.array([np.sin(phi), np.cos(phi)])            # (row, col) = (y, x)
+            start, reach = self._ray_start(other, maps, d)
+            hit = self._slide(maps, start, -d, reach, self.lift)
+            if hit is not None and self._in_area(hit[0]):
+                self._commit(family, shape.parts, maps, yaw, hit[0], hit[1], "touch", (other,))
+                return True
+        return False
+
+    def stack(self, family: str, shape: Shape, tries: int = 8) -> bool:
+        """Dropped onto the top face of an earlier object that stands on the table."""
+        bases = [i for i, p in enumerate(self.placed) if p.level == 1 and p.mode not in ("lean", "tray")]
+        if not bases:
+            return False
+        for attempt in range(tries):
+            if attempt % 4 == 0:
+                yaw = float(self.rng.uniform(0, 2 * np.pi))
+                maps = shape.maps(_rot_z(yaw))
+            base = bases[int(self.rng.integers(len(bases)))]
+            xy = self.placed[base].position[:2] + self.rng.uniform(-0.3, 0.3, 2) * self.radius[base]
+            node = self.field.node(xy)
+            if not self.field.fits(maps, node):
+                continue
+            z = self.field.rest(maps, node, self.lift)
+            support = self._stable(maps, node, z) if z > self.lift + 1e-6 else None
+            if support is not None:
+                self._commit(family, shape.parts, maps, yaw, node, z, "stack", support)
+                return True
+        return False
+
+    def pack(self, family: str, shape: Shape, tray_index: int, inner: tuple[float, float],
+             floor: float, tries: int = 10) -> bool:
+        """Dropped into the tray and slid against a wall or an object already in it."""
+        t = self.placed[tray_index]
+        c, s = np.cos(t.yaw), np.sin(t.yaw)
+        for attempt in range(tries):
+            if attempt % 5 == 0:
+                yaw = float(self.rng.uniform(0, 2 * np.pi))
+                maps = shape.maps(_rot_z(yaw))
+            u = self.rng.uniform(-0.25, 0.25, 2) * inner
+            xy = t.position[:2] + np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
+            phi = float(self.rng.uniform(0, 2 * np.pi))
+            hit = self._slide(maps, self.field.node(xy), np.array([np.sin(phi), np.cos(phi)]),
+                              int(max(inner) / CELL_M), floor)
+            if hit is not None:
+                self._commit(family, shape.parts, maps, yaw, hit[0], hit[1], "packed", (tray_index,))
+                return True
+        return False
+
+    def lean(self, family: str, flat_parts: list[Part], tries: int = 6) -> bool:
+        """A book or plate stood on its edge near an earlier object and tilted onto it."""
+        shape = Shape(_standing(flat_parts, {"label_x": "label"}))
+        height = float(shape.vertices[:, 2].max())
+        bases = [i for i, p in enumerate(self.placed) if p.mode not in ("lean", "flat")]
+        if not bases:
+            return False
+        for _ in range(tries):
+            other = bases[int(self.rng.integers(len(bases)))]
+            phi = float(self.rng.uniform(0, 2 * np.pi))
+            yaw = phi + np.pi                                   # local +x (the tilt) points at the neighbour
+            maps = shape.maps(_rot_z(yaw))
+            d = np.array([np.sin(phi), np.cos(phi)])
+            start, reach = self._ray_start(other, maps, d)
+            hit = self._slide(maps, start, -d, reach, self.lift)
+            if hit is None:
+                continue
+            back = self.rng.uniform(0.15, 0.5) * height / CELL_M
+            node = (int(round(hit[0][0] + back * d[0])), int(round(hit[0][1] + back * d[1])))
+            angle = self._lean_angle(shape, yaw, node)
+            if angle is None or not self._in_area(node):
+                continue
+            maps = shape.maps(_rot_z(yaw) @ _rot_y(angle))
+            _, _, owners = self.field.support(maps, node, self.lift)
+            if not len(owners):
+                continue
+            parts = _transformed(shape.parts, _rot_y(angle))
+            self._commit(family, parts, maps, yaw, node, self.lift, "lean", tuple(int(o) for o in owners))
+            return True
+        return False
+
+    def _lean_angle(self, shape: Shape, yaw: float, node: tuple[int, int]) -> Optional[float]:
+        """Largest tilt (radians) free of the placed objects, refined to 0.5 degrees; None if nothing is met."""
+        def free(deg: float) -> bool:
+            maps = shape.maps(_rot_z(yaw) @ _rot_y(np.radians(deg)), top=False)
+            return self.field.fits(maps, node) and self.field.clearance(maps, node) <= self.lift + 1e-6
+
+        if not free(0.0):
+            return None
+        lo = 0.0
+        for deg in LEAN_DEG:
+            if not free(float(deg)):
+                hi = float(deg)
+                for _ in range(3):
+                    mid = (lo + hi) / 2
+                    lo, hi = (mid, hi) if free(mid) else (lo, mid)
+                return np.radians(lo) if lo >= LEAN_DEG[0] else None
+            lo = float(deg)
+        return None
+
+
+def place_clutter(config: SynthConfig, rng: np.random.Generator, lift: float) -> list[Placed]:
+    """Draw and place the objects of a clutter scene: a tray with objects packed in it (tray_prob), books and
+    plates lying on the table (flat_objects), then objects that lean (lean_prob), stack (stack_prob), touch
+    (touch_prob) or stand free; min_objects..max_objects in all (fewer when no place is found)."""
+    lay = _Layout(config, rng, lift)
+    n = int(rng.integers(config.min_objects, config.max_objects + 1))
+    flats = [f for f in FLAT_FAMILIES if f in config.families]
+    others = [f for f in config.families if f not in FLAT_FAMILIES] or list(config.families)
+
+    def draw(pool: list[str]) -> tuple[str, list[Part]]:
+        fam = str(pool[int(rng.integers(len(pool)))])
+        return fam, _grounded(BUILDERS[fam](rng))
+
+    if rng.random() < config.tray_prob:
+        shape = Shape(tray(rng))
+        if lay.drop_free("tray", shape, mode="tray", scale=0.4, table_only=True):
+            v = shape.vertices
+            inner = (float(np.ptp(v[:, 0])) - 0.012, float(np.ptp(v[:, 1])) - 0.012)
+            floor = lift + 0.006 + GAP_M                        # on the tray's floor (6 mm thick)
+            for _ in range(min(int(round(rng.uniform(*config.tray_objects))), n - 1)):
+                fam, parts = draw(others)
+                lay.pack(fam, Shape(parts), 0, inner, floor)    # the tray is object 0
+    if flats:
+        for _ in range(min(int(round(rng.uniform(*config.flat_objects))), n - len(lay.placed))):
+            fam, parts = draw(flats)
+            shape = Shape(parts)
+            if not (lay.placed and rng.random() < config.touch_prob and lay.touch(fam, shape, tries=4)):
+                lay.drop_free(fam, shape, mode="flat", table_only=True)
+    failures = 0
+    while len(lay.placed) < n and failures < 3:
+        u = rng.random()
+        done = False
+        if u < config.lean_prob and flats and lay.placed:
+            fam, parts = draw(flats)
+            done = lay.lean(fam, parts)
+            shape = None if done else Shape(parts)
+        else:
+            fam, parts = draw(others)
+            shape = Shape(parts)
+            if u < config.lean_prob + config.stack_prob and lay.placed:
+                done = lay.stack(fam, shape)
+        if not done and lay.placed and rng.random() < config.touch_prob:
+            done = lay.touch(fam, shape)
+        if not done:
+            done = lay.drop_free(fam, shape)
+        if not done:
+            failures += 1
+            log.debug("clutter: no place for a %s after %d objects", fam, len(lay.placed))
+    return lay.placed
