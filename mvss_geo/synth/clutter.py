@@ -37,7 +37,7 @@ from mvss_geo.synth.shapes import BUILDERS, Part
 log = logging.getLogger(__name__)
 
 #: height-field cell (m)
-CELL_M = 0.002
+CELL_M = 0.001
 #: vertical clearance between an object's underside and what it rests on (m)
 GAP_M = 0.002
 #: underside cells within this of the supporting surface count as resting on it (m)
@@ -131,7 +131,7 @@ class Shape:
         up = None
         if top:
             up = np.where(hit, hi - t[n:].reshape(2 * m, 2 * m), -EMPTY).astype(np.float32)
-            up = cv2.dilate(up, np.ones((5, 5), np.uint8))
+            up = cv2.dilate(up, np.ones((3, 3), np.uint8))
         rows, cols = np.nonzero(hit)
         return _Maps(m, bottom, up, bottom < EMPTY / 2, (float(rows.mean()) - m + 0.5, float(cols.mean()) - m + 0.5))
 
@@ -302,18 +302,22 @@ class _Layout:
         return False
 
     def touch(self, family: str, shape: Shape, tries: int = 8) -> bool:
-        """On the table, slid against an earlier object from a random side."""
+        """On the table, slid against an earlier object (not a flat one, when there are others) from a random
+        side; half the time turned like that object and slid along one of its axes (face to face for boxes)."""
+        bases = [i for i, p in enumerate(self.placed) if p.mode != "flat"] or list(range(len(self.placed)))
         for attempt in range(tries):
-            if attempt % 4 == 0:
-                yaw = float(self.rng.uniform(0, 2 * np.pi))
-                maps = shape.maps(_rot_z(yaw))
-            other = int(self.rng.integers(len(self.placed)))
-            phi = float(self.rng.uniform(0, 2 * np.pi))
+            other = bases[int(self.rng.integers(len(bases)))]
+            if self.rng.random() < 0.5:
+                yaw = self.placed[other].yaw + np.pi / 2 * int(self.rng.integers(4))
+                phi = self.placed[other].yaw + np.pi / 2 * int(self.rng.integers(4)) + self.rng.normal(0, 0.05)
+            else:
+                yaw, phi = (float(a) for a in self.rng.uniform(0, 2 * np.pi, 2))
+            maps = shape.maps(_rot_z(yaw))
             d = np.array([np.sin(phi), np.cos(phi)])            # (row, col) = (y, x)
             start, reach = self._ray_start(other, maps, d)
             hit = self._slide(maps, start, -d, reach, self.lift)
             if hit is not None and self._in_area(hit[0]):
-                self._commit(family, shape.parts, maps, yaw, hit[0], hit[1], "touch", (other,))
+                self._commit(family, shape.parts, maps, float(yaw), hit[0], hit[1], "touch", (other,))
                 return True
         return False
 

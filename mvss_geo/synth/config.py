@@ -126,8 +126,9 @@ class SynthConfig:
         if domain == "target":
             base: dict[str, Any] = {}
         elif domain == "clutter":
-            base = dict(families=CLUTTER_FAMILIES, layout="clutter", min_objects=7, max_objects=12, touch_prob=0.85,
-                        clutter_half_extent_m=(0.15, 0.11), tray_prob=0.5, stack_prob=0.3, lean_prob=0.15)
+            base = dict(families=CLUTTER_FAMILIES, layout="clutter", min_objects=9, max_objects=14, touch_prob=1.0,
+                        clutter_half_extent_m=(0.13, 0.1), tray_prob=0.6, tray_objects=(3.0, 5.0), stack_prob=0.45,
+                        lean_prob=0.15, flat_objects=(1.0, 3.0))
         elif domain == "pretrain":
             base = dict(
                 families=PRETRAIN_FAMILIES, textures=False, table_texture=False,
