@@ -73,9 +73,23 @@ class _Maps:
 
     m: int
     bottom: np.ndarray         # underside height above the origin (EMPTY where there is no surface)
-    top: Optional[np.ndarray]  # top height (-EMPTY where there is no surface); None if not asked for
     valid: np.ndarray          # cells with a surface
     centre: tuple[float, float]  # mean cell (row, col) of the underside, relative to the origin cell
+    shape: "Shape"
+    R: np.ndarray
+    box: tuple[slice, slice]   # the cells that can hold a surface
+    above: float               # a height above the parts (start of the downward rays)
+    _top: Optional[np.ndarray] = None
+
+    @property
+    def top(self) -> np.ndarray:
+        """Top height above the origin (-EMPTY where there is no surface), cast on first use."""
+        if self._top is None:
+            t = self.shape._cast(self.R, self.m, self.box, up=False, level=self.above)
+            top = np.full((2 * self.m, 2 * self.m), -EMPTY, np.float32)
+            top[self.box] = np.where(np.isfinite(t), self.above - t, -EMPTY)
+            self._top = cv2.dilate(top, np.ones((3, 3), np.uint8))
+        return self._top
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -107,33 +121,38 @@ class Shape:
         for mesh, _ in parts:
             self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
 
-    def maps(self, R: np.ndarray, top: bool = True) -> "_Maps":
-        """Underside and (unless top=False) top height maps of the parts rotated by R (cell centres at
-        (k + 1/2) CELL_M). The vertical rays are turned into the parts' frame instead of turning the meshes."""
+    def maps(self, R: np.ndarray) -> "_Maps":
+        """Height maps of the parts rotated by R (cell centres at (k + 1/2) CELL_M); the top map is cast
+        when first asked for. The vertical rays are turned into the parts' frame instead of turning the meshes."""
         v = self.vertices @ R.T
         m = int(np.ceil(np.abs(v[:, :2]).max() / CELL_M)) + 3
-        k = ((np.arange(-m, m) + 0.5) * CELL_M).astype(np.float32)
-        n = (2 * m) ** 2
-        lo, hi = float(v[:, 2].min()) - 1.0, float(v[:, 2].max()) + 1.0
-        origins = np.empty((2 * n, 3), np.float32)
-        origins[:n, 0] = origins[n:, 0] = np.tile(k, 2 * m)    # x along columns
-        origins[:n, 1] = origins[n:, 1] = np.repeat(k, 2 * m)  # y along rows
-        origins[:n, 2], origins[n:, 2] = lo, hi
-        count = 2 * n if top else n
-        rays = np.empty((count, 6), np.float32)
-        rays[:, :3] = origins[:count] @ R.astype(np.float32)     # R^T @ origin, row-wise
-        rays[:n, 3:] = R[2].astype(np.float32)                   # R^T @ (0, 0, 1): upwards
-        rays[n:, 3:] = -R[2].astype(np.float32)                  # downwards
-        t = self._rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-        hit = np.isfinite(t[:n]).reshape(2 * m, 2 * m)
-        bottom = np.where(hit, lo + t[:n].reshape(2 * m, 2 * m), EMPTY).astype(np.float32)
+        # only the cells over the parts' bounding box (plus one) can be hit
+        c0, c1 = (np.floor(v[:, :2].min(axis=0) / CELL_M).astype(int) + m - 1,
+                  np.ceil(v[:, :2].max(axis=0) / CELL_M).astype(int) + m + 1)
+        c0, c1 = np.maximum(c0, 0), np.minimum(c1, 2 * m)
+        box = (slice(c0[1], c1[1]), slice(c0[0], c1[0]))       # (rows = y, cols = x)
+        t = self._cast(R, m, box, up=True, level=float(v[:, 2].min()) - 1.0)
+        hit = np.zeros((2 * m, 2 * m), bool)
+        hit[box] = np.isfinite(t)
+        bottom = np.full((2 * m, 2 * m), EMPTY, np.float32)
+        bottom[box] = np.where(np.isfinite(t), float(v[:, 2].min()) - 1.0 + t, EMPTY)
         bottom = cv2.erode(bottom, np.ones((3, 3), np.uint8))
-        up = None
-        if top:
-            up = np.where(hit, hi - t[n:].reshape(2 * m, 2 * m), -EMPTY).astype(np.float32)
-            up = cv2.dilate(up, np.ones((3, 3), np.uint8))
         rows, cols = np.nonzero(hit)
-        return _Maps(m, bottom, up, bottom < EMPTY / 2, (float(rows.mean()) - m + 0.5, float(cols.mean()) - m + 0.5))
+        return _Maps(m, bottom, bottom < EMPTY / 2, (float(rows.mean()) - m + 0.5, float(cols.mean()) - m + 0.5),
+                     self, R, box, float(v[:, 2].max()) + 1.0)
+
+    def _cast(self, R: np.ndarray, m: int, box: tuple[slice, slice], up: bool, level: float) -> np.ndarray:
+        """Distances along vertical rays from height `level` (upwards or downwards) through the cells of `box`."""
+        k = ((np.arange(-m, m) + 0.5) * CELL_M).astype(np.float32)
+        ky, kx = k[box[0]], k[box[1]]
+        origins = np.empty((len(ky) * len(kx), 3), np.float32)
+        origins[:, 0] = np.tile(kx, len(ky))                    # x along columns
+        origins[:, 1] = np.repeat(ky, len(kx))                  # y along rows
+        origins[:, 2] = level
+        rays = np.empty((len(origins), 6), np.float32)
+        rays[:, :3] = origins @ R.astype(np.float32)             # R^T @ origin, row-wise
+        rays[:, 3:] = (1.0 if up else -1.0) * R[2].astype(np.float32)   # R^T @ (0, 0, +-1)
+        return self._rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(len(ky), len(kx))
 
 
 class HeightField:
@@ -395,7 +414,7 @@ class _Layout:
     def _lean_angle(self, shape: Shape, yaw: float, node: tuple[int, int]) -> Optional[float]:
         """Largest tilt (radians) free of the placed objects, refined to 0.5 degrees; None if nothing is met."""
         def free(deg: float) -> bool:
-            maps = shape.maps(_rot_z(yaw) @ _rot_y(np.radians(deg)), top=False)
+            maps = shape.maps(_rot_z(yaw) @ _rot_y(np.radians(deg)))
             return self.field.fits(maps, node) and self.field.clearance(maps, node) <= self.lift + 1e-6
 
         if not free(0.0):
