@@ -30,6 +30,8 @@ FORMAT = "mvss-seg/1"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "seg_small_pretrain.pt"
 SUPERVISED_WEIGHTS = WEIGHTS_DIR / "seg_small_supervised.pt"
+#: the supervised upper bound of the `clutter` synthetic domain (docs/synth.md, "Clutter domain")
+SUPERVISED_CLUTTER_WEIGHTS = WEIGHTS_DIR / "seg_small_supervised_clutter.pt"
 
 
 def save_checkpoint(

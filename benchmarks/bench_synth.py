@@ -1,6 +1,7 @@
 """Speed of the synthetic generator: median ms/frame for render, and for render + write (GraspNet layout).
 
     OMP_NUM_THREADS=1 python benchmarks/bench_synth.py --frames 24 --domain both
+    OMP_NUM_THREADS=1 python benchmarks/bench_synth.py --frames 24 --domain clutter-target --seed S   # the ratio
 
 Ray casting and OpenCV run with one thread (--cv-threads). Both wall-clock and process CPU
 time are reported, with the load average: on a shared machine the CPU time is the steadier of
@@ -91,7 +92,9 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=24)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--domain", choices=("target", "pretrain", "both"), default="both")
+    p.add_argument("--domain", choices=("target", "pretrain", "clutter", "both", "clutter-target"), default="both",
+                   help="both: target and pretrain; clutter-target: clutter and target alternating twice, "
+                        "with the per-frame CPU ratio")
     p.add_argument("--png-level", type=int, default=1)
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--geometry", action="store_true", help="also report the multi-view label agreement")
@@ -101,18 +104,27 @@ def main() -> None:
     import cv2
     cv2.setNumThreads(args.cv_threads)
     load0 = os.getloadavg()[0]
-    domains = ["target", "pretrain"] if args.domain == "both" else [args.domain]
+    domains = {"both": ["target", "pretrain"], "clutter-target": ["clutter", "target", "clutter", "target"]}.get(
+        args.domain, [args.domain])
     print(f"{args.width}x{args.height}, {args.frames} frames, PNG level {args.png_level}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, OpenCV threads {cv2.getNumThreads()}, "
           f"{os.cpu_count()} CPUs, "
           f"load average {load0:.1f} at start; reference kernel {reference_kernel_ms():.2f} ms cpu")
     print(f"{'domain':9s} {'init s':>7s} {'render ms (cpu)':>16s} {'render+write ms (cpu)':>22s} "
           f"{'fps wall (cpu)':>15s} {'MB/frame':>9s}")
+    results: dict[str, list[dict]] = {}
     for d in domains:
         r = bench(d, args.frames, args.width, args.height, args.png_level, args.seed)
+        results.setdefault(d, []).append(r)
         print(f"{d:9s} {r['init_s']:7.2f} {r['render_wall']:7.1f} ({r['render_cpu']:5.1f}) "
               f"{r['total_wall']:12.1f} ({r['total_cpu']:5.1f}) "
               f"{1e3 / r['total_wall']:7.1f} ({1e3 / r['total_cpu']:5.1f}) {r['mb_per_frame']:9.2f}")
+    if "clutter" in results and "target" in results:
+        def cpu(d: str, key: str) -> float:
+            return statistics.median(r[key] for r in results[d])
+        print(f"clutter / target CPU per frame (median of the runs): render {cpu('clutter', 'render_cpu') / cpu('target', 'render_cpu'):.2f}, "
+              f"render + write {cpu('clutter', 'total_cpu') / cpu('target', 'total_cpu'):.2f}; "
+              f"scene set-up {cpu('clutter', 'init_s'):.2f} s vs {cpu('target', 'init_s'):.2f} s (wall)")
     print(f"load average {os.getloadavg()[0]:.1f} at end (median over frames; wall includes waiting for the CPU)")
     if args.geometry:
         for size in ((64, 48), (args.width, args.height)):

@@ -8,8 +8,8 @@
         cam0_wrt_table.npy (T_world_cam0, world = table frame)  synth.json  COMPLETE (written last)
 
 A scene with COMPLETE is skipped; one without is removed and rendered again. Every file
-is written atomically (mvss_geo.io_utils). Scene ids: split "adapt" (target) and "train"
-(pretrain) use 0, 1, ...; "heldout" (target) uses 100, 101, ... (as GraspNet's test
+is written atomically (mvss_geo.io_utils). Scene ids: split "adapt" (target, clutter) and "train"
+(pretrain) use 0, 1, ...; "heldout" (target, clutter) uses 100, 101, ... (as GraspNet's test
 scenes follow its 100 training scenes), so the splits are disjoint by construction.
 """
 from __future__ import annotations
