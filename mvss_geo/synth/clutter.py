@@ -12,13 +12,13 @@ cell corner. With them:
 - *lean*: a book or plate standing on its edge tilts about that edge towards a neighbour until it
   would meet it;
 - *stack*: a drop onto an earlier object is kept when a quarter of the underside rests on top
-  faces and its centre lies over them, at most two high (SceneObject-level 2).
+  faces and its centre lies over them, at most two high (`Placed.level` 2).
 
 In every column an object lies above everything placed before it, so no two objects
-interpenetrate: the underside maps are widened by one cell (minimum filter) and the top maps by
-two (maximum filter), which keeps at least about a cell sideways and GAP_M vertically between
-the true surfaces (tests check it with 1 mm voxels). Every random choice comes from the scene's
-generator, so a seed gives the same layout.
+interpenetrate: the underside and top maps are each widened by one cell (minimum / maximum
+filter), which keeps a gap of about a cell or more sideways and GAP_M vertically between the true
+surfaces (the tests check that no two objects share a 1 mm surface voxel). Every random choice
+comes from the scene's generator, so a seed gives the same layout.
 """
 from __future__ import annotations
 
@@ -50,6 +50,7 @@ MAX_LEVEL = 2
 FLAT_FAMILIES = ("book", "plate")
 #: tilts tried for a leaning object (degrees from upright; refined by bisection)
 LEAN_DEG = np.arange(5.0, 46.0, 5.0)
+#: height-map value of cells without a surface (+EMPTY under the underside, -EMPTY on top)
 EMPTY = 10.0
 G = o3d.geometry.TriangleMesh
 
