@@ -122,7 +122,8 @@ def main() -> None:
     if "clutter" in results and "target" in results:
         def cpu(d: str, key: str) -> float:
             return statistics.median(r[key] for r in results[d])
-        print(f"clutter / target CPU per frame (median of the runs): render {cpu('clutter', 'render_cpu') / cpu('target', 'render_cpu'):.2f}, "
+        print(f"clutter / target CPU per frame (median of the runs): "
+              f"render {cpu('clutter', 'render_cpu') / cpu('target', 'render_cpu'):.2f}, "
               f"render + write {cpu('clutter', 'total_cpu') / cpu('target', 'total_cpu'):.2f}; "
               f"scene set-up {cpu('clutter', 'init_s'):.2f} s vs {cpu('target', 'init_s'):.2f} s (wall)")
     print(f"load average {os.getloadavg()[0]:.1f} at end (median over frames; wall includes waiting for the CPU)")

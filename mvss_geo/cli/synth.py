@@ -13,7 +13,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=256, help="frames per scene")
     p.add_argument("--seed", type=int, default=0, help="dataset seed (scene seeds derive from it)")
     p.add_argument("--out", required=True, help="output root (scenes/scene_XXXX/kinect/...)")
-    p.add_argument("--split", default="all", help="adapt | heldout (target, clutter), train (pretrain), or all (--scenes of each)")
+    p.add_argument("--split", default="all",
+                   help="adapt | heldout (target, clutter), train (pretrain), or all (--scenes of each)")
     p.add_argument("--width", type=int, default=640, help="image width (K is scaled from 640x480)")
     p.add_argument("--height", type=int, default=480, help="image height")
     p.add_argument("--families", help="comma-separated object families (default: the domain's)")
