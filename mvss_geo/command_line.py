@@ -203,3 +203,43 @@ def parse_intrinsics(text: str) -> "np.ndarray":  # noqa: F821 - numpy imported 
 def reader_options(intrinsics: Optional[str]) -> dict:
     """Reader options (for `open_sequence`) of the `--intrinsics` flag: {"K": 3x3} or {}."""
     return {} if not intrinsics else {"K": parse_intrinsics(intrinsics)}
+
+
+# --------------------------------------------------------------- frame ranges
+FRAMES_HELP = "frame range START:STOP[:STEP] of each sequence (Python slice; e.g. 0:100, 50:, ::2); if omitted: all"
+
+
+def parse_frame_range(text: str, flag: str = "--frames") -> slice:
+    """`--frames` value "START:STOP[:STEP]" (or "START") -> slice; empty fields mean "from the start" / "to the end".
+
+    Raises:
+        ConfigError: not one to three integers separated by ":", or STEP < 1.
+    """
+    from mvss_geo.errors import ConfigError
+
+    try:
+        parts = [int(x) if x.strip() else None for x in text.split(":")]
+    except ValueError:
+        parts = []
+    if not 1 <= len(parts) <= 3 or (len(parts) == 3 and parts[2] is not None and parts[2] < 1):
+        raise ConfigError(f"{flag} {text!r}: expected START:STOP[:STEP] (integers, STEP >= 1)")
+    if len(parts) == 1:
+        parts = [parts[0], None]
+    return slice(*parts)
+
+
+def select_frames(seq, frames: Optional[str], flag: str = "--frames"):
+    """`seq` restricted to the `--frames` range (the sequence itself when `frames` is empty)."""
+    from mvss_geo.datasets import SubsetSequence
+
+    if not frames:
+        return seq
+    return SubsetSequence(seq, range(len(seq))[parse_frame_range(frames, flag)])
+
+
+def open_sequences(paths, frames: Optional[str], intrinsics: Optional[str] = None) -> list:
+    """The sequences of `paths` (frames START:STOP[:STEP] of each, K of --intrinsics where given)."""
+    from mvss_geo.datasets import open_sequence
+
+    options = reader_options(intrinsics)
+    return [select_frames(open_sequence(p, **options), frames) for p in paths]

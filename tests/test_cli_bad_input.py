@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mvss_geo.cli import main as mvss
+from adapt.cli import main as mvss
 from mvss_geo.run_manifest import MANIFEST_NAME, read_manifest
 from odometry.cli import main as odometry
 
@@ -352,7 +352,7 @@ def test_adapt_bad_frames_and_out_paths(scenes, tiny_ckpt, tmp_path, capsys):
 def test_compare_folder_of_other_weights_is_refused(tiny_ckpt, tmp_path, capsys):
     import argparse
 
-    from mvss_geo.cli.compare import add_arguments, build_config, claim_run_dir
+    from adapt.cli.compare import add_arguments, build_config, claim_run_dir
     from mvss_geo.run_manifest import RunFolderError
 
     p = argparse.ArgumentParser()

@@ -220,7 +220,7 @@ def test_ply_opens_as_a_point_cloud(scene, tmp_path):
 def test_cli_writes_its_outputs(tmp_path):
     import cv2
 
-    from mvss_geo.cli import main
+    from adapt.cli import main
     from mvss_geo.datasets.graspnet_writer import write_dataset
     from mvss_geo.synth import SynthConfig
 

@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from mvss_geo.cli import main  # noqa: E402
+from adapt.cli import main  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -35,13 +35,18 @@ def tiny_ckpt(tmp_path_factory):
     return str(path)
 
 
-def test_help_is_fast_and_torch_free():
-    code = ("import sys; from mvss_geo.cli import main\n"
-            "for c in ('adapt', 'compare', 'demo', 'consistency'):\n"
+#: what `--help` must not import: the libraries that take seconds to load (torch, Open3D, OpenCV, ...)
+HEAVY = ("torch", "open3d", "cv2", "matplotlib", "gtsam", "kiss_icp", "scipy")
+
+
+def test_help_of_every_subcommand_imports_no_heavy_library():
+    code = ("import sys; from adapt.cli import COMMANDS, main\n"
+            "for c in COMMANDS:\n"
             "    try: main([c, '--help'])\n"
             "    except SystemExit: pass\n"
-            "assert 'torch' not in sys.modules, 'torch imported by --help'\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+            f"heavy = [m for m in {HEAVY!r} if m in sys.modules]\n"
+            "assert not heavy, f'imported by --help: {heavy}'\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "--pose" in r.stdout and "--full" in r.stdout and "--tiny" in r.stdout
 
@@ -128,8 +133,8 @@ def test_adapt_flags_map_to_the_adapt_config():
     import argparse
 
     from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
-    from mvss_geo.cli.adapt import add_adapt_options, config_from_args
-    from mvss_geo.cli.compare import add_arguments, build_config
+    from adapt.cli.adapt import add_adapt_options, config_from_args
+    from adapt.cli.compare import add_arguments, build_config
     from mvss_geo.errors import ConfigError
 
     p = argparse.ArgumentParser()
@@ -157,7 +162,7 @@ def test_compare_row_switches():
     import argparse
 
     from adapt.mvss.compare import row_plan
-    from mvss_geo.cli.compare import add_arguments, build_config
+    from adapt.cli.compare import add_arguments, build_config
 
     c = argparse.ArgumentParser()
     add_arguments(c)

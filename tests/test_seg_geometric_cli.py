@@ -29,7 +29,7 @@ def test_geometric_segmenter_bad_inputs(case):
 
 def test_cli_smoke(tmp_path, capsys):
     pytest.importorskip("mvss_geo.synth")
-    from mvss_geo.cli import main
+    from adapt.cli import main
     from mvss_geo.datasets.graspnet_writer import write_dataset
     from mvss_geo.synth import SynthConfig
 

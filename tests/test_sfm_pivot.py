@@ -58,7 +58,7 @@ def test_cli_trains_symmetric_pivot_and_scores_a_held_out_sequence(tmp_path, mon
 
     import adapt.pose.sequences as sequences
     from adapt.pose.checkpoint import load_checkpoint
-    from mvss_geo.cli import main
+    from adapt.cli import main
     from sfm_helpers import plane_sequence
 
     monkeypatch.setattr(sequences, "open_pose_sequences", lambda specs, max_frames=None: [plane_sequence(6)])
@@ -78,7 +78,7 @@ def test_cli_trains_symmetric_pivot_and_scores_a_held_out_sequence(tmp_path, mon
 
 def test_export_is_small_float16_and_sets_the_tracking_default(tmp_path):
     from adapt.pose.source import SfMPoseSource
-    from mvss_geo.cli import main
+    from adapt.cli import main
 
     torch.manual_seed(0)
     net = PoseExpNet(symmetric=True, pivot="depth")

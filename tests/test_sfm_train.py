@@ -65,7 +65,7 @@ def test_too_short_sequence_is_an_error():
 
 def test_cli_trains_and_resumes(tmp_path, monkeypatch, capsys):
     import adapt.pose.sequences as sequences
-    from mvss_geo.cli import main
+    from adapt.cli import main
 
     monkeypatch.setattr(sequences, "open_pose_sequences", lambda specs, max_frames=None: [plane_sequence(6)])
     out = tmp_path / "cli.pt"
@@ -86,7 +86,7 @@ def test_pose_curve_cli_writes_png_and_json(tmp_path, monkeypatch):
     import json
 
     import adapt.pose.sequences as sequences
-    from mvss_geo.cli import main
+    from adapt.cli import main
 
     monkeypatch.setattr(sequences, "open_pose_sequence", lambda spec, max_frames=None: plane_sequence(6))
     out = tmp_path / "curve.png"

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mvss_geo.cli import main
+from adapt.cli import main
 from mvss_geo.datasets import open_sequence
 from mvss_geo.datasets.graspnet import GraspNetSequence
 from mvss_geo.datasets.graspnet_writer import read_splits, scene_folder, scene_seed, write_dataset, write_scene

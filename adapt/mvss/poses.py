@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
+from adapt.mvss.pose_provider import PairPose, PairPoses
 from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import relative_pose
@@ -34,46 +34,9 @@ from odometry.base import RelativePose, Trajectory
 
 log = logging.getLogger(__name__)
 
+__all__ = ["PairPose", "PairPoses", "GTPairPoses", "TrackedPairPoses", "build_pair_poses", "CHECKS"]
+
 CHECKS = ("trajectory", "fb")
-
-
-@dataclass
-class PairPose:
-    """T_t_r of one pair (maps points of camera r into camera t) and whether it may be used."""
-
-    T_t_r: np.ndarray
-    valid: bool
-    reason: str = ""
-
-
-class PairPoses:
-    """Base provider: `prepare(seq_index, sequence)` once per sequence, then `pair(...)` per step."""
-
-    name = "base"
-
-    def __init__(self) -> None:
-        self.trajectories: dict[int, Trajectory] = {}
-        self.seconds_prepare: float = 0.0
-
-    def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
-        """Called before the first pair of a sequence (tracking happens here)."""
-
-    def pair(self, seq_index: int, sequence: RGBDSequence, r: int, t: int,
-             frame_r: RGBDFrame, frame_t: RGBDFrame) -> PairPose:
-        raise NotImplementedError
-
-    # trainable providers override these
-    def parameters(self) -> list:
-        return []
-
-    def pose_loss(self, frame_r: RGBDFrame, frame_t: RGBDFrame):
-        return None
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        pass
 
 
 class GTPairPoses(PairPoses):
@@ -184,19 +147,11 @@ def load_trajectory(path: Path) -> Trajectory:
 
 
 def _accepted_options(name: str) -> str:
-    """The keyword parameters of backend `name`'s constructor, for error messages."""
-    import inspect
+    """The keyword options backend `name` takes, for error messages."""
+    from odometry.registry import backend_options
 
-    from odometry import registry
-
-    cls = getattr(registry, "_REGISTRY", {}).get(name)
-    if cls is None:
-        return "?"
-    try:
-        params = inspect.signature(cls).parameters.values()
-    except (TypeError, ValueError):
-        return "?"
-    return ", ".join(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)) or "none"
+    names = backend_options(name)
+    return "?" if names is None else (", ".join(names) or "none")
 
 
 def build_pair_poses(name: str, check: str = "trajectory", options: Optional[dict] = None, **kwargs) -> PairPoses:

@@ -1,4 +1,4 @@
-"""`--pose sfm`: the SfMLearner pose network (adapt.pose, developer E) trained jointly with the segmenter.
+"""`--pose sfm`: the SfMLearner pose network (adapt.pose) trained jointly with the segmenter.
 
 As the paper (section IV-C): the pose network can first be trained alone on the
 observed sequences (`pretrain_steps`, unsupervised L_pose; or start from a
@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from adapt.mvss.poses import PairPose, PairPoses
+from adapt.mvss.pose_provider import PairPose, PairPoses
 from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
 

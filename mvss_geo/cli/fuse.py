@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     from tqdm import tqdm
 
-    from mvss_geo.cli.adapt import open_sequences
+    from mvss_geo.command_line import open_sequences
     from mvss_geo.command_line import parse_key_values
     from mvss_geo.datasets import SubsetSequence, open_sequence
     from mvss_geo.io_utils import atomic_imwrite, atomic_write_json

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from mvss_geo.cli.segment import make_segmenter
+    from adapt.cli.segment import make_segmenter
     from mvss_geo.datasets import open_sequence
     from mvss_geo.seg_eval import TABLE_HEADER, evaluate_segmenter, split_sequences
 

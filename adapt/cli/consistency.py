@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from mvss_geo.cli.adapt import add_adapt_options, config_from_args, open_sequences
+from adapt.cli.adapt import add_adapt_options, config_from_args, open_sequences
 
 from mvss_geo.command_line import INTRINSICS_HELP, positive_int
 

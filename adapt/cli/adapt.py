@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, positive_int
+from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, open_sequences, positive_int  # noqa: F401 (open_sequences: re-exported)
 
 OUTPUTS = {"out": "folder"}
 POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "fusion", "sfm")
@@ -102,27 +102,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_adapt_options(p)
 
 
-def open_sequences(paths, frames: str | None, intrinsics: str | None = None):
-    """The sequences of `paths` (frames START:STOP[:STEP] of each, K of --intrinsics where given)."""
-    from mvss_geo.command_line import reader_options
-    from mvss_geo.datasets import SubsetSequence, open_sequence
-    from mvss_geo.errors import ConfigError
-
-    options = reader_options(intrinsics)
-    seqs = [open_sequence(p, **options) for p in paths]
-    if frames:
-        try:
-            parts = [int(x) if x.strip() else None for x in frames.split(":")]
-        except ValueError:
-            parts = []
-        if not 1 <= len(parts) <= 3 or (len(parts) == 3 and parts[2] is not None and parts[2] < 1):
-            raise ConfigError(f"--frames {frames!r}: expected START:STOP[:STEP] (integers, STEP >= 1)")
-        if len(parts) == 1:
-            parts = [parts[0], None]
-        seqs = [SubsetSequence(s, range(len(s))[slice(*parts)]) for s in seqs]
-    return seqs
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -150,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
 def claim_run_dir(args: argparse.Namespace, seqs, cfg):
     """The run manifest of OUT (mvss_geo.run_manifest), checked before the library touches the folder:
     a folder of other sequences, weights, frames or options stops here, unchanged."""
-    from mvss_geo.cli.segment import weights_input
+    from adapt.cli.segment import weights_input
     from mvss_geo.run_manifest import prepare_run_dir, sequence_fingerprint
 
     options = cfg.to_dict()

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mvss_geo.cli.train_pose import add_pose_model_arguments
+from adapt.cli.train_pose import add_pose_model_arguments
 
 OUTPUTS = {"out": "file", "save_last": "file"}
 
@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from adapt.pose.losses import PoseLossConfig
     from adapt.pose.sequences import open_pose_sequence
     from adapt.pose.train import TrainConfig
-    from mvss_geo.cli.train_pose import parse_size
+    from adapt.cli.train_pose import parse_size
     from mvss_geo.errors import ConfigError
     from mvss_geo.io_utils import atomic_write_json
 
