@@ -147,6 +147,20 @@ nonnegative_int = _number_type(int, 0, what="an integer >= 0")
 positive_float = _number_type(float, 0.0, inclusive=False, what="a number > 0")
 
 
+# -------------------------------------------------------------- pose sources
+def pose_source_names() -> list[str]:
+    """Every pose source a command can be given by name: "gt" (the sequence's own poses) and each
+    backend of the odometry registry (built-in and plugged in through entry points)."""
+    from odometry.registry import available
+
+    return ["gt", *available()]
+
+
+def pose_sources_help() -> str:
+    """The names of `pose_source_names`, for a --pose help text."""
+    return " | ".join(pose_source_names())
+
+
 # ---------------------------------------------------------------- intrinsics
 INTRINSICS_HELP = ("camera intrinsics as fx,fy,cx,cy (pixels) or a JSON file with fx, fy, cx, cy "
                    "(or x_offset, y_offset), or K (3x3); overrides what the sequence folder holds")

@@ -10,10 +10,12 @@ from __future__ import annotations
 import importlib
 import inspect
 from importlib.metadata import entry_points
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 from mvss_geo.errors import ConfigError
-from odometry.base import PoseSource
+
+if TYPE_CHECKING:  # odometry.base loads scipy: not needed to list or look up names
+    from odometry.base import PoseSource
 
 _BUILTIN_MODULES = {
     # name -> module that registers it (imported lazily, so `odometry --help` stays fast)
@@ -24,7 +26,7 @@ _BUILTIN_MODULES = {
     "posegraph": "odometry.posegraph",
     "fusion": "odometry.fusion",
 }
-_REGISTRY: dict[str, Callable[..., PoseSource]] = {}
+_REGISTRY: dict[str, Callable[..., "PoseSource"]] = {}
 
 
 def register(name: str) -> Callable:
@@ -45,7 +47,7 @@ def available() -> list[str]:
     return sorted(names)
 
 
-def backend_class(name: str) -> Callable[..., PoseSource]:
+def backend_class(name: str) -> Callable[..., "PoseSource"]:
     """The class (or factory) registered as `name`, imported on first use."""
     if name not in _REGISTRY and name in _BUILTIN_MODULES:
         importlib.import_module(_BUILTIN_MODULES[name])
@@ -90,7 +92,7 @@ def check_options(name: str, options: dict) -> None:
                           f"its options: {', '.join(accepted) or 'none'}")
 
 
-def create(name: str, **options) -> PoseSource:
+def create(name: str, **options) -> "PoseSource":
     """Instantiate the backend `name` with its options (an option it does not take is a ConfigError)."""
     check_options(name, options)
     return backend_class(name)(**options)

@@ -51,6 +51,20 @@ def test_help_of_every_subcommand_imports_no_heavy_library():
     assert "--pose" in r.stdout and "--full" in r.stdout and "--tiny" in r.stdout
 
 
+def test_pose_source_names_come_from_the_registry(capsys):
+    from adapt.cli.adapt import POSES
+    from adapt.mvss.compare import ALL_POSES
+    from mvss_geo.command_line import pose_source_names
+    from odometry.registry import available
+
+    assert pose_source_names() == ["gt", *available()] and "fusion" in available()
+    assert list(POSES) == pose_source_names() and set(ALL_POSES) <= set(POSES)
+    with pytest.raises(SystemExit):
+        main(["adapt", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert " | ".join(pose_source_names()) in text
+
+
 def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
     from mvss_geo.datasets.graspnet_writer import write_dataset
     from mvss_geo.synth import SynthConfig

@@ -178,15 +178,15 @@ def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
 def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(scene, tmp_path):
     """An `mvss export-pose` file (no mask decoder, its own size and loss) plugs into `--pose sfm`."""
     from adapt.mvss.sfm import SfMPairPoses
-    from adapt.pose import PoseExpNet, PoseLossConfig, TrainConfig
-    from adapt.pose.checkpoint import export_weights, save_checkpoint
+    from adapt.pose import PoseExpNet, PoseLossConfig, PoseTrainConfig
+    from adapt.pose.checkpoint import export_pose_weights, save_checkpoint
 
     torch.manual_seed(3)
     net = PoseExpNet(n_refs=1, output_exp=True, rotation="euler", pivot="depth", symmetric=True)
-    cfg = TrainConfig(size=(64, 48), pivot="depth", symmetric=True, output_exp=False,
+    cfg = PoseTrainConfig(size=(64, 48), pivot="depth", symmetric=True, output_exp=False,
                       loss=PoseLossConfig(photometric="ssim", use_exp=False, auto_mask=True))
     save_checkpoint(tmp_path / "full.pt", net, config=cfg.to_dict())
-    export_weights(tmp_path / "full.pt", tmp_path / "small.pt")
+    export_pose_weights(tmp_path / "full.pt", tmp_path / "small.pt")
     prov = SfMPairPoses(options={"weights": str(tmp_path / "small.pt")})
     assert prov.source.size == (64, 48)
     assert (prov.loss_cfg.photometric, prov.loss_cfg.use_exp, prov.loss_cfg.auto_mask) == ("ssim", False, True)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from adapt.pose.checkpoint import load_network, save_checkpoint
+from adapt.pose.checkpoint import load_pose_network, save_checkpoint
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.sequences import open_pose_sequence
 from mvss_geo.errors import ConfigError
@@ -25,7 +25,7 @@ def test_pivot_from_depth_is_the_median_valid_depth_and_survives_a_checkpoint(tm
     d[0, 0, 2, :3] = 1.0
     assert pivot_from_depth(d).tolist() == [[0.0, 0.0, 2.0], [0.0, 0.0, 1.0]]  # no valid depth: 1 m
     net = PoseExpNet(pivot="depth")
-    loaded, _ = load_network(save_checkpoint(tmp_path / "p.pt", net))
+    loaded, _ = load_pose_network(save_checkpoint(tmp_path / "p.pt", net))
     assert loaded.pivot == "depth"
     with pytest.raises(ValueError):
         PoseExpNet(pivot="centroid")
@@ -86,7 +86,7 @@ def test_export_is_small_float16_and_sets_the_tracking_default(tmp_path):
     small = tmp_path / "small.pt"
     assert main(["export-pose", str(full), str(small), "--note", "cmd", "--keyframe-stride", "3"]) == 0
     assert small.stat().st_size < full.stat().st_size / 2
-    loaded, cfg = load_network(small)
+    loaded, cfg = load_pose_network(small)
     assert cfg["note"] == "cmd" and loaded.symmetric and not loaded.output_exp
     x, y = torch.rand(1, 3, 48, 64) * 2 - 1, torch.rand(1, 3, 48, 64) * 2 - 1
     torch.testing.assert_close(loaded(x, y)[0], net(x, y)[0], atol=1e-4, rtol=1e-2)

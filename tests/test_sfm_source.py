@@ -77,11 +77,11 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
     """self_train_steps: the network trains on the sequence before tracking it (no poses read), from the
     given weights on every call (same result twice), leaving the weights file as it was."""
     from adapt.pose.losses import PoseLossConfig
-    from adapt.pose.train import TrainConfig, train_pose
+    from adapt.pose.train import PoseTrainConfig, train_pose
     from mvss_geo.metrics.trajectory import ate
 
     seq = plane_sequence(12, step_m=0.02, step_rad=0.005)
-    cfg = TrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, pivot="depth", symmetric=True,
+    cfg = PoseTrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, pivot="depth", symmetric=True,
                       loss=PoseLossConfig(photometric="ssim", use_exp=False), checkpoint_every=0)
     path = tmp_path / "w.pt"
     train_pose([plane_sequence(6, seed=3)], cfg, out=path)
@@ -102,9 +102,9 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
 def test_self_training_options_reach_the_training(tmp_path, monkeypatch):
     """self_train_lr_schedule and self_train_depth_weight are what the self-training uses; bad values are refused."""
     import adapt.pose.train as train_module
-    from adapt.pose.train import TrainConfig, train_pose
+    from adapt.pose.train import PoseTrainConfig, train_pose
 
-    cfg = TrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, checkpoint_every=0)
+    cfg = PoseTrainConfig(size=(64, 48), steps=1, max_gap=2, output_exp=False, checkpoint_every=0)
     path = tmp_path / "w.pt"
     train_pose([plane_sequence(6, seed=3)], cfg, out=path)
     seen = {}

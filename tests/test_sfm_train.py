@@ -2,15 +2,15 @@
 import pytest
 import torch
 
-from adapt.pose.checkpoint import load_checkpoint, load_network, save_checkpoint
+from adapt.pose.checkpoint import load_checkpoint, load_pose_network, save_checkpoint
 from adapt.pose.network import PoseExpNet
-from adapt.pose.train import TrainConfig, train_pose
+from adapt.pose.train import PoseTrainConfig, train_pose
 from mvss_geo.errors import ConfigError, DataError
 from sfm_helpers import plane_sequence
 
 
 def _cfg(**kw):
-    return TrainConfig(**{"size": (64, 48), "steps": 4, "batch_size": 2, "max_gap": 2, "checkpoint_every": 2, **kw})
+    return PoseTrainConfig(**{"size": (64, 48), "steps": 4, "batch_size": 2, "max_gap": 2, "checkpoint_every": 2, **kw})
 
 
 def _same_weights(a, b):
@@ -21,7 +21,7 @@ def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(3)
     net = PoseExpNet(rotation="axisangle")
     path = save_checkpoint(tmp_path / "p.pt", net, step=7, config={"size": [64, 48]})
-    loaded, cfg = load_network(path)
+    loaded, cfg = load_pose_network(path)
     assert loaded.rotation == "axisangle" and cfg == {"size": [64, 48]} and _same_weights(net, loaded)
     x = torch.rand(1, 3, 48, 64)
     torch.testing.assert_close(net(x, x)[0], loaded(x, x)[0])
@@ -103,7 +103,7 @@ def test_cosine_schedule_decays_to_zero_and_is_used():
     assert cfg.lr_at(0) == pytest.approx(1e-3) and cfg.lr_at(5) == pytest.approx(5e-4) and cfg.lr_at(10) == 0.0
     assert _cfg(lr=1e-3).lr_at(7) == 1e-3  # constant: SfMLearner's
     result = train_pose([plane_sequence(6)], _cfg(lr=1e-3, lr_schedule="cosine"))
-    last_lr = TrainConfig(steps=4, lr=1e-3, lr_schedule="cosine").lr_at(3)  # the 4th (last) step's
+    last_lr = PoseTrainConfig(steps=4, lr=1e-3, lr_schedule="cosine").lr_at(3)  # the 4th (last) step's
     assert result.optimizer_state["param_groups"][0]["lr"] == pytest.approx(last_lr)
     with pytest.raises(ConfigError, match="lr_schedule"):
         _cfg(lr_schedule="step")

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, open_sequences, positive_int  # noqa: F401 (open_sequences: re-exported)
+from mvss_geo.command_line import (INTRINSICS_HELP, nonnegative_int, open_sequences,  # noqa: F401 (re-exported)
+                                   pose_source_names, positive_int)
 
 OUTPUTS = {"out": "folder"}
-POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "fusion", "sfm")
+POSES = tuple(pose_source_names())
 
 
 def add_adapt_options(p: argparse.ArgumentParser) -> None:

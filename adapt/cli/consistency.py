@@ -5,8 +5,7 @@ import argparse
 import math
 
 from adapt.cli.adapt import add_adapt_options, config_from_args, open_sequences
-
-from mvss_geo.command_line import INTRINSICS_HELP, positive_int
+from mvss_geo.command_line import INTRINSICS_HELP, pose_source_names, positive_int
 
 OUTPUTS = {"out": "file", "adapt_out": "folder"}
 
@@ -18,7 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
     p.add_argument("--score-poses", default="sequence",
-                   help="poses used to score: 'sequence' (the sequence's own poses) or a pose backend name")
+                   help="poses used to score: 'sequence' (the sequence's own poses) or a pose backend: "
+                        + " | ".join(n for n in pose_source_names() if n != "gt"))
     p.add_argument("--score-stride", type=positive_int, default=5, help="score every N-th pair")
     p.add_argument("--adapt-out", default=None,
                    help="also adapt the first --weights on the sequences (options below) into this folder and "

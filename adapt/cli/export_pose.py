@@ -15,9 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from adapt.pose.checkpoint import export_weights
+    from adapt.pose.checkpoint import export_pose_weights
 
     track = {"keyframe_stride": args.keyframe_stride} if args.keyframe_stride else None
-    path = export_weights(args.src, args.dst, args.note, track)
+    path = export_pose_weights(args.src, args.dst, args.note, track)
     print(f"export-pose: wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

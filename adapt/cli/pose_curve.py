@@ -10,6 +10,9 @@ OUTPUTS = {"out": "file", "save_last": "file"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from adapt.pose.config import PoseLossConfig, PoseTrainConfig
+
+    cfg, loss = PoseTrainConfig(), PoseLossConfig()
     p.add_argument("sequence", metavar="SEQUENCE", help="RGB-D sequence with ground truth (folder or synth:SEED[:FRAMES])")
     p.add_argument("--prefixes", default="25,50,100,200", help="comma-separated numbers of training frames")
     p.add_argument("--out", required=True, help="PNG to write; the numbers go to the same name with .json")
@@ -18,11 +21,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fresh: a new network per prefix; online: one network continued on each longer prefix")
     p.add_argument("--keyframe-stride", type=int, default=8, help="keyframe stride of the tracking that is scored")
     p.add_argument("--eval", default=None, metavar="START:END", help="frames to score (default: all)")
-    p.add_argument("--size", default="320x240", help="network input WIDTHxHEIGHT")
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=2e-4)
-    p.add_argument("--max-gap", type=int, default=10)
-    p.add_argument("--photometric", choices=("l1", "ssim"), default="l1")
+    p.add_argument("--size", default="{}x{}".format(*cfg.size), help="network input WIDTHxHEIGHT")
+    p.add_argument("--batch-size", type=int, default=cfg.batch_size)
+    p.add_argument("--lr", type=float, default=cfg.lr)
+    p.add_argument("--max-gap", type=int, default=cfg.max_gap)
+    p.add_argument("--photometric", choices=("l1", "ssim"), default=loss.photometric)
     p.add_argument("--auto-mask", action="store_true")
     p.add_argument("--no-exp", action="store_true", help="no explainability mask (plain photometric loss)")
     add_pose_model_arguments(p)
@@ -30,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="train on these sequences instead (prefix N: N frames in all, the first N // k of each of "
                         "the k) and only score SEQUENCE: held-out evaluation")
     p.add_argument("--save-last", default=None, metavar="PT", help="write the largest prefix's network (a checkpoint)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=cfg.seed)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--progress", action="store_true")
 
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from adapt.pose.curve import plot_curve, pose_curve
     from adapt.pose.losses import PoseLossConfig
     from adapt.pose.sequences import open_pose_sequence
-    from adapt.pose.train import TrainConfig
+    from adapt.pose.train import PoseTrainConfig
     from adapt.cli.train_pose import parse_size
     from mvss_geo.errors import ConfigError
     from mvss_geo.io_utils import atomic_write_json
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--prefixes must be integers and --eval START:END, got {args.prefixes!r} / {args.eval!r}") from exc
     seq = open_pose_sequence(args.sequence)
     train = [open_pose_sequence(s) for s in args.train] if args.train else None
-    cfg = TrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+    cfg = PoseTrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       max_gap=args.max_gap, seed=args.seed, pivot=args.pivot, symmetric=args.symmetric,
                       output_exp=not args.no_exp,
                       loss=PoseLossConfig(photometric=args.photometric, auto_mask=args.auto_mask,

@@ -32,7 +32,7 @@ class SfMPairPoses(PairPoses):
 
     def __init__(self, check: str = "trajectory", options: Optional[dict] = None) -> None:
         super().__init__()
-        from adapt.pose import PoseExpNet, SfMPoseSource, load_network
+        from adapt.pose import PoseExpNet, SfMPoseSource, load_pose_network
         from adapt.pose.train import checkpoint_loss_config
 
         opts = dict(options or {})
@@ -49,7 +49,7 @@ class SfMPairPoses(PairPoses):
         # any pretraining use them, so an exported (decoder-less) net trains with the plain photometric loss.
         ckpt_config: dict = {}
         if opts.get("weights"):
-            self.net, ckpt_config = load_network(Path(opts["weights"]))
+            self.net, ckpt_config = load_pose_network(Path(opts["weights"]))
         else:
             torch.manual_seed(self.seed)
             self.net = PoseExpNet(n_refs=1, output_exp=True, rotation="euler")

@@ -4,8 +4,8 @@ Public API (imported lazily, so `adapt.pose.baselines` stays torch-free):
     PoseExpNet, pose_vec_to_mat                 (network)
     PoseLossConfig, PoseLossOutput, pose_loss, photometric_loss, explainability_loss   (losses)
     prepare_frame, pair_batch, frame_pair_batch (data)
-    TrainConfig, train_pose, continue_training, checkpoint_loss_config   (train)
-    save_checkpoint, load_checkpoint, load_network (checkpoint)
+    PoseTrainConfig, train_pose, continue_training, checkpoint_loss_config   (train)
+    save_checkpoint, load_checkpoint, load_pose_network (checkpoint)
     SfMPoseSource, refine_pose_vectors          (source, test-time refinement)
 """
 from __future__ import annotations
@@ -14,12 +14,12 @@ import importlib
 
 _EXPORTS = {
     "PoseExpNet": "network", "pose_vec_to_mat": "network",
-    "PoseLossConfig": "losses", "PoseLossOutput": "losses", "pose_loss": "losses",
+    "PoseLossConfig": "config", "PoseLossOutput": "losses", "pose_loss": "losses",
     "photometric_loss": "losses", "explainability_loss": "losses",
-    "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PreparedFrame": "data",
-    "TrainConfig": "train", "train_pose": "train", "continue_training": "train",
+    "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PoseNetFrame": "data",
+    "PoseTrainConfig": "config", "train_pose": "train", "continue_training": "train",
     "checkpoint_loss_config": "train",
-    "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_network": "checkpoint",
+    "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_pose_network": "checkpoint",
     "SfMPoseSource": "source", "refine_pose_vectors": "refine",
 }
 __all__ = sorted(_EXPORTS)

@@ -46,7 +46,7 @@ def load_checkpoint(path) -> dict:
     return state
 
 
-def load_network(path) -> tuple[PoseExpNet, dict]:
+def load_pose_network(path) -> tuple[PoseExpNet, dict]:
     """PoseExpNet with the weights of `path` (eval mode), and the checkpoint's config."""
     state = load_checkpoint(path)
     net = PoseExpNet(**state["net"])
@@ -55,11 +55,11 @@ def load_network(path) -> tuple[PoseExpNet, dict]:
     return net, state.get("config", {})
 
 
-def export_weights(src, dst, note: str = "", track: Optional[dict] = None) -> Path:
+def export_pose_weights(src, dst, note: str = "", track: Optional[dict] = None) -> Path:
     """A small inference-only copy of checkpoint `src`: weights as float16, no optimiser state, the
     explainability decoder dropped (poses do not use it), config kept plus `note` (e.g. the command
     that made it) and `track` (default options of the `sfm` pose source, e.g. {"keyframe_stride": 1}).
-    `load_network` reads it back as float32."""
+    `load_pose_network` reads it back as float32."""
     state = load_checkpoint(src)
     net = PoseExpNet(**{**state["net"], "output_exp": False})
     keep = {k: v for k, v in state["model"].items() if k in net.state_dict()}

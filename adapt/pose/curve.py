@@ -25,7 +25,7 @@ from mvss_geo.metrics.trajectory import ate
 from adapt.pose.baselines import ConstantVelocityPoseSource, IdentityPoseSource
 from adapt.pose.data import FrameCache
 from adapt.pose.source import SfMPoseSource
-from adapt.pose.train import TrainConfig, train_pose
+from adapt.pose.train import PoseTrainConfig, train_pose
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
 def pose_curve(
     sequence: RGBDSequence,
     prefixes: Sequence[int],
-    cfg: TrainConfig,
+    cfg: PoseTrainConfig,
     eval_indices: Optional[Sequence[int]] = None,
     progress: bool = False,
     mode: str = "fresh",

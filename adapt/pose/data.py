@@ -13,14 +13,14 @@ import cv2
 import numpy as np
 import torch
 
+from adapt.pose.config import DEFAULT_SIZE
 from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import scale_intrinsics
 
-DEFAULT_SIZE = (320, 240)  # (width, height)
 
 
 @dataclass
-class PreparedFrame:
+class PoseNetFrame:
     """One frame at the network size: rgb [3 x H x W] uint8, depth [1 x H x W] float32 metres, K 3x3 float32."""
 
     rgb: torch.Tensor
@@ -42,7 +42,7 @@ def resize_depth(depth_m: np.ndarray, size: tuple[int, int], min_valid: float = 
     return np.where(n >= min_valid, s / np.maximum(n, 1e-6), 0).astype(np.float32)
 
 
-def prepare_frame(frame: RGBDFrame, size: tuple[int, int] = DEFAULT_SIZE) -> PreparedFrame:
+def prepare_frame(frame: RGBDFrame, size: tuple[int, int] = DEFAULT_SIZE) -> PoseNetFrame:
     """Resize an RGBDFrame to `size` = (width, height) and convert it to tensors."""
     w, h = size
     rgb = frame.rgb
@@ -50,14 +50,14 @@ def prepare_frame(frame: RGBDFrame, size: tuple[int, int] = DEFAULT_SIZE) -> Pre
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
     depth = resize_depth(frame.depth_m, size)
     K = scale_intrinsics(frame.K, w / frame.width, h / frame.height)
-    return PreparedFrame(
+    return PoseNetFrame(
         rgb=torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
         depth=torch.from_numpy(depth)[None],
         K=torch.from_numpy(K.astype(np.float32)),
     )
 
 
-def pair_batch(pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> dict[str, torch.Tensor]:
+def pair_batch(pairs: Sequence[tuple[PoseNetFrame, PoseNetFrame]]) -> dict[str, torch.Tensor]:
     """Stack (target, reference) pairs into the tensors `losses.pose_loss` takes.
 
     Returns: {"target": [B x 3 x H x W] float in [0, 1], "ref": the same, "depth_t": [B x 1 x H x W],
@@ -85,7 +85,7 @@ class FrameCache:
     def __init__(self, sequences: Sequence[RGBDSequence], size: tuple[int, int] = DEFAULT_SIZE,
                  max_frames: int | None = None) -> None:
         self.size = size
-        self.frames: list[list[PreparedFrame]] = []
+        self.frames: list[list[PoseNetFrame]] = []
         for seq in sequences:
             n = len(seq) if max_frames is None else min(len(seq), max_frames)
             self.frames.append([prepare_frame(seq[i], size) for i in range(n)])

@@ -29,42 +29,9 @@ from typing import Optional, Sequence
 import torch
 import torch.nn.functional as F
 
+from adapt.pose.config import PoseLossConfig
 from adapt.pose.network import PoseExpNet, pose_vec_to_mat
 from adapt.pose.warp import depth_mismatch, inverse_warp, scale_K
-
-
-@dataclass
-class PoseLossConfig:
-    """Options of L_pose. Defaults: the paper's loss (L1, explainability on, 4 scales, no auto-mask).
-
-    Attributes:
-        photometric: "l1" (paper) or "ssim" (0.85 SSIM + 0.15 L1).
-        lambda_e: weight of the explainability regulariser (paper 0.2).
-        use_exp: weight the photometric error with the predicted masks (paper: yes).
-        auto_mask: Monodepth2 auto-masking of pixels the identity warp already explains.
-        scales: how many of the 4 scales to use (finest first).
-        min_depth_valid: fraction of valid depth pixels a downsampled pixel needs to keep a depth.
-        depth_weight: weight of the geometric consistency term (0: the paper, no reference depth used).
-    """
-
-    photometric: str = "l1"
-    lambda_e: float = 0.2
-    use_exp: bool = True
-    auto_mask: bool = False
-    scales: int = 4
-    min_depth_valid: float = 0.5
-    depth_weight: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.photometric not in ("l1", "ssim"):
-            raise ValueError(f"photometric must be 'l1' or 'ssim', got {self.photometric!r}")
-        if not 1 <= self.scales <= 4:
-            raise ValueError(f"scales must be 1..4, got {self.scales}")
-        if not self.depth_weight >= 0:
-            raise ValueError(f"depth_weight must be >= 0, got {self.depth_weight}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass

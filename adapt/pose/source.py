@@ -17,8 +17,8 @@ from mvss_geo.errors import ConfigError, TrackingError
 from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
-from adapt.pose.checkpoint import load_network
-from adapt.pose.data import DEFAULT_SIZE, PreparedFrame, prepare_frame
+from adapt.pose.checkpoint import load_pose_network
+from adapt.pose.data import DEFAULT_SIZE, PoseNetFrame, prepare_frame
 from adapt.pose.losses import PoseLossConfig
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
@@ -55,7 +55,7 @@ class SfMPoseSource(PoseSource):
         refine_lr: Adam step of that refinement (metres / radians).
         keyframe_stride: in `track`, register each frame to the last keyframe (every s-th frame)
             instead of the previous frame (see `track`). Default: the checkpoint's
-            config["track"]["keyframe_stride"] (set by `export_weights`), else 8 (on 7-Scenes frames
+            config["track"]["keyframe_stride"] (set by `export_pose_weights`), else 8 (on 7-Scenes frames
             0-299 a net of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1, docs/sfm.md).
         self_train_steps: before `track`, train the network this many steps on the sequence it is
             about to track, without labels (L_pose with the checkpoint's loss, gaps and learning rate;
@@ -92,7 +92,7 @@ class SfMPoseSource(PoseSource):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
         if weights is not None:
-            net, config = load_network(Path(weights))
+            net, config = load_pose_network(Path(weights))
         self.size = _size_option(size, "size") or _size_option(config.get("size") or DEFAULT_SIZE, "size")
         self.net = net
         self.max_translation_m = float(max_translation_m)
@@ -100,7 +100,7 @@ class SfMPoseSource(PoseSource):
         self.batch_size = int(batch_size)
         self.refine_steps = int(refine_steps)
         self.refine_lr = float(refine_lr)
-        if keyframe_stride is None:  # the checkpoint's recommendation (export_weights(track=...)), else 8
+        if keyframe_stride is None:  # the checkpoint's recommendation (export_pose_weights(track=...)), else 8
             keyframe_stride = (config.get("track") or {}).get("keyframe_stride", 8)
         if int(keyframe_stride) < 1:
             raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {keyframe_stride}")
@@ -136,7 +136,7 @@ class SfMPoseSource(PoseSource):
             torch.set_num_threads(int(threads))
 
     # ---------------------------------------------------------------- core
-    def predict(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, pairs: Sequence[tuple[PoseNetFrame, PoseNetFrame]]) -> tuple[np.ndarray, np.ndarray]:
         """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability).
 
         The network's vectors are scaled by the motion gain; with `refine_steps` > 0 they are then
@@ -159,7 +159,7 @@ class SfMPoseSource(PoseSource):
         """The frame `track` registers frame j (>= 1) to: the last keyframe (every keyframe_stride-th) before it."""
         return self.keyframe_stride * ((j - 1) // self.keyframe_stride)
 
-    def _network_vectors(self, pairs: Sequence[tuple[PreparedFrame, PreparedFrame]]
+    def _network_vectors(self, pairs: Sequence[tuple[PoseNetFrame, PoseNetFrame]]
                          ) -> tuple[torch.Tensor, Optional[torch.Tensor], list]:
         """The network's [B x 6] pose vectors (T_ref_tgt), their pivots (None without the pivot
         parameterisation) and the explainability masks, for (target, reference) pairs."""

@@ -19,14 +19,12 @@ import torch
 from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.frame import RGBDSequence
 from adapt.pose.checkpoint import load_checkpoint, save_checkpoint
-from adapt.pose.data import DEFAULT_SIZE, FrameCache
-from adapt.pose.losses import PoseLossConfig, pose_loss
+from adapt.pose.config import LR_SCHEDULES, PoseLossConfig, PoseTrainConfig  # noqa: F401 (re-exported)
+from adapt.pose.data import FrameCache
+from adapt.pose.losses import pose_loss
 from adapt.pose.network import PoseExpNet
 
 log = logging.getLogger(__name__)
-
-#: learning-rate schedules of TrainConfig.lr_schedule
-LR_SCHEDULES = ("constant", "cosine")
 
 #: options that must match between a checkpoint and a resumed run
 _RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotation", "output_exp", "max_frames", "loss",
@@ -34,62 +32,7 @@ _RESUME_KEYS = ("size", "batch_size", "lr", "min_gap", "max_gap", "seed", "rotat
 
 
 @dataclass
-class TrainConfig:
-    """Pose pretraining options.
-
-    Attributes:
-        size: (width, height) the network sees.
-        steps: total optimiser steps (a resumed run continues up to this number).
-        batch_size: (target, reference) pairs per step.
-        lr: Adam learning rate (SfMLearner: 2e-4; the paper's joint adaptation: 1e-5).
-        lr_schedule: "constant" (SfMLearner) or "cosine" (from lr down to 0 at `steps`, so the last
-            weights are a settled point rather than one noisy iterate).
-        min_gap, max_gap: frame gaps of the pairs, both orders (target before and after the reference).
-        seed: initialisation and pair order.
-        rotation: "euler" (published code) or "axisangle".
-        pivot: "none" (SfMLearner's translation) or "depth" (rotation about the target's median-depth
-            point on the optical axis; adapt.pose.network).
-        symmetric: antisymmetric pose output (swapping the images negates it; adapt.pose.network).
-        output_exp: train the explainability decoder (needed for the paper's loss).
-        loss: PoseLossConfig.
-        checkpoint_every: steps between checkpoints (and one at the end; <= 0: only at the end).
-        max_frames: use only the first `max_frames` frames of each sequence (None: all).
-    """
-
-    size: tuple[int, int] = DEFAULT_SIZE
-    steps: int = 2000
-    batch_size: int = 4
-    lr: float = 2e-4
-    lr_schedule: str = "constant"
-    min_gap: int = 1
-    max_gap: int = 10
-    seed: int = 0
-    rotation: str = "euler"
-    pivot: str = "none"
-    symmetric: bool = False
-    output_exp: bool = True
-    loss: PoseLossConfig = field(default_factory=PoseLossConfig)
-    checkpoint_every: int = 250
-    max_frames: Optional[int] = None
-
-    def __post_init__(self) -> None:
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
-
-    def lr_at(self, step: int) -> float:
-        """Learning rate of optimiser step `step` (0-based; stateless, so a resumed run continues the schedule)."""
-        if self.lr_schedule == "cosine":
-            return self.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, self.steps) / max(self.steps, 1)))
-        return self.lr
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["size"] = list(self.size)
-        return d
-
-
-@dataclass
-class TrainResult:
+class PoseTrainResult:
     net: PoseExpNet
     step: int
     history: list[dict]
@@ -118,7 +61,7 @@ def _batch_items(pairs: list, step: int, batch_size: int, seed: int) -> list:
     return [pairs[i] for i in idx]
 
 
-def _compatible(saved: dict, cfg: TrainConfig, path) -> None:
+def _compatible(saved: dict, cfg: PoseTrainConfig, path) -> None:
     now = cfg.to_dict()
     bad = [k for k in _RESUME_KEYS if k in saved and saved[k] != now[k]]
     if bad:
@@ -128,23 +71,23 @@ def _compatible(saved: dict, cfg: TrainConfig, path) -> None:
 
 def train_pose(
     sequences: Sequence[RGBDSequence],
-    cfg: TrainConfig,
+    cfg: PoseTrainConfig,
     out: Optional[str | Path] = None,
     resume: bool = False,
     progress: bool = False,
     cache: Optional[FrameCache] = None,
     init: Optional[dict] = None,
-) -> TrainResult:
+) -> PoseTrainResult:
     """Train PoseExpNet on `sequences` with L_pose; checkpoints to `out` (atomic) when given.
 
     Args:
         sequences: RGB-D sequences (depth and K used, poses never).
-        cfg: TrainConfig.
+        cfg: PoseTrainConfig.
         out: checkpoint path (written every `cfg.checkpoint_every` steps and at the end).
         resume: continue from `out` if it exists (options must match, see _RESUME_KEYS).
         progress: tqdm bar.
         cache: prepared frames to reuse (must match sequences, cfg.size and cfg.max_frames).
-        init: continue from an in-memory state {"model", "optimizer", "step"} (TrainResult.state()),
+        init: continue from an in-memory state {"model", "optimizer", "step"} (PoseTrainResult.state()),
             e.g. the previous stage of an online run on a longer prefix; not checked against cfg.
             "optimizer" None: a fresh optimiser from those weights.
     """
@@ -206,7 +149,7 @@ def train_pose(
     if bar is not None:
         bar.close()
     net.eval()
-    return TrainResult(net=net, step=step, history=history, seconds=time.perf_counter() - t_start,
+    return PoseTrainResult(net=net, step=step, history=history, seconds=time.perf_counter() - t_start,
                        median_step_s=float(np.median(times)) if times else float("nan"),
                        optimizer_state=opt.state_dict())
 
@@ -223,11 +166,11 @@ def checkpoint_loss_config(saved_loss: Optional[dict], net: PoseExpNet, **overri
 def continue_training(net: PoseExpNet, sequences: Sequence[RGBDSequence], size: tuple[int, int], steps: int,
                       loss: PoseLossConfig, lr: float = 2e-4, seed: int = 0, batch_size: int = 4, min_gap: int = 1,
                       max_gap: int = 10, weights: Optional[dict] = None, progress: bool = False,
-                      lr_schedule: str = "constant") -> TrainResult:
+                      lr_schedule: str = "constant") -> PoseTrainResult:
     """Train `net`'s architecture `steps` steps from its weights (or `weights`, a state dict) with a
     fresh optimiser and no checkpoint file: the pretraining of `mvss adapt --pose sfm` and the
     self-training of the `sfm` pose source."""
-    cfg = TrainConfig(size=tuple(size), steps=steps, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
+    cfg = PoseTrainConfig(size=tuple(size), steps=steps, batch_size=batch_size, lr=lr, lr_schedule=lr_schedule,
                       min_gap=min_gap, max_gap=max_gap,
                       seed=seed, rotation=net.rotation, pivot=net.pivot, symmetric=net.symmetric,
                       output_exp=net.output_exp, loss=loss, checkpoint_every=0)
