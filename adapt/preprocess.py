@@ -11,41 +11,20 @@ from __future__ import annotations
 
 from typing import Optional, Sequence
 
-import cv2
 import numpy as np
 import torch
 
 from mvss_geo.frame import RGBDFrame
-from mvss_geo.geometry import backproject, scale_intrinsics
+from mvss_geo.geometry import backproject
+from mvss_geo.resize import resize_nearest, resize_rgbd  # noqa: F401 (resize_nearest: re-exported)
 
 #: UCN pixel means in RGB order, on the 0..1 scale
 PIXEL_MEAN_RGB = np.array([122.7717, 115.9465, 102.9801], dtype=np.float32) / 255.0
 
 
 def resize_frame_arrays(frame: RGBDFrame, size: Optional[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb uint8 HxWx3, depth_m float32 HxW, K 3x3) of `frame` resized to `size` = (W, H)."""
-    if size is None or (int(size[0]), int(size[1])) == (frame.width, frame.height):
-        return frame.rgb, frame.depth_m, frame.K
-    w, h = int(size[0]), int(size[1])
-    rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA if w < frame.width else cv2.INTER_LINEAR)
-    depth = resize_nearest(frame.depth_m, (w, h))
-    K = scale_intrinsics(frame.K, w / frame.width, h / frame.height)
-    return rgb, depth, K
-
-
-def resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resize of an HxW array to `size` = (W, H), sampling at pixel centres.
-
-    Works for any dtype (labels int32, depth float32) and agrees with
-    `scale_intrinsics`' pixel-centre convention.
-    """
-    h0, w0 = image.shape[:2]
-    w, h = int(size[0]), int(size[1])
-    if (w, h) == (w0, h0):
-        return image
-    cols = np.minimum(((np.arange(w) + 0.5) * (w0 / w)).astype(np.int64), w0 - 1)
-    rows = np.minimum(((np.arange(h) + 0.5) * (h0 / h)).astype(np.int64), h0 - 1)
-    return image[rows[:, None], cols[None, :]]
+    """(rgb uint8 HxWx3, depth_m float32 HxW, K 3x3) of `frame` resized to `size` = (W, H) (nearest depth)."""
+    return resize_rgbd(frame.rgb, frame.depth_m, frame.K, size, depth="nearest")
 
 
 def arrays_to_tensors(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> dict[str, torch.Tensor]:

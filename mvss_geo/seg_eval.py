@@ -56,22 +56,43 @@ def split_sequences(root: Union[str, Path], split: str, **reader_options) -> lis
     return [GraspNetSequence(root, scene=i, **reader_options) for i in split_scene_ids(root, split)]
 
 
-def iter_frames(sequences: Iterable[RGBDSequence], every: int = 1, max_frames: Optional[int] = None):
-    """Every `every`-th frame of each sequence (at most `max_frames` per sequence), in order."""
+#: how `max_frames` picks frames: the first ones, or evenly spread over the sequence
+SAMPLINGS = ("first", "spread")
+
+
+def frame_indices(n_frames: int, every: int = 1, max_frames: Optional[int] = None, sampling: str = "first") -> list[int]:
+    """Positions evaluated in a sequence of `n_frames`: every `every`-th, at most `max_frames`
+    (sampling "first": the first ones; "spread": evenly thinned over the whole sequence)."""
+    if sampling not in SAMPLINGS:
+        raise ValueError(f"sampling must be one of {SAMPLINGS}, got {sampling!r}")
+    idx = list(range(0, n_frames, max(1, int(every))))
+    if max_frames is None:
+        return idx
+    if sampling == "first":
+        return idx[: int(max_frames)]
+    if len(idx) > max_frames > 0:
+        step = len(idx) / max_frames
+        idx = [idx[int(i * step)] for i in range(max_frames)]
+    return idx
+
+
+def iter_frames(sequences: Iterable[RGBDSequence], every: int = 1, max_frames: Optional[int] = None,
+                sampling: str = "first"):
+    """The frames of `frame_indices` of each sequence, in order."""
     for seq in sequences:
-        idx = list(range(0, len(seq), max(1, int(every))))
-        if max_frames is not None:
-            idx = idx[: int(max_frames)]
-        for i in idx:
+        for i in frame_indices(len(seq), every, max_frames, sampling):
             yield seq[i]
 
 
 @dataclass
 class EvalResult:
+    """Scores of `evaluate_segmenter`: the mean over all images, each image's, and each sequence's mean."""
+
     scores: SegmentationScores
     per_image: list[SegmentationScores] = field(default_factory=list)
     names: list[str] = field(default_factory=list)
     seconds_per_frame: float = 0.0
+    per_sequence: list[dict] = field(default_factory=list)
 
     def table_row(self, name: str) -> str:
         """Markdown row: name | Overlap P R F | Boundary P R F (percent)."""
@@ -79,22 +100,40 @@ class EvalResult:
         vals = [s.overlap_p, s.overlap_r, s.overlap_f, s.boundary_p, s.boundary_r, s.boundary_f]
         return f"| {name} | " + " | ".join(f"{100 * v:.1f}" for v in vals) + f" | {s.n_images} |"
 
+    def as_dict(self) -> dict:
+        """{"overall": mean scores, "per_sequence": [{"sequence", "frames", scores...}]} (fractions)."""
+        return {"overall": self.scores.as_dict(), "per_sequence": list(self.per_sequence)}
+
 
 def evaluate_segmenter(segmenter: FrameSegmenter, sequences: Iterable[RGBDSequence], every: int = 1,
-                       max_frames: Optional[int] = None) -> EvalResult:
-    """Overlap/Boundary P/R/F (REFERENCE.md section 2, mean over images) of `segmenter` on labelled frames."""
-    per, names, t_seg = [], [], 0.0
-    for frame in iter_frames(sequences, every, max_frames):
-        if frame.labels is None:
-            raise DataError(f"{frame.name}: no ground-truth labels to evaluate against")
-        t0 = time.perf_counter()
-        pred = segmenter.segment(frame)
-        t_seg += time.perf_counter() - t0
-        per.append(segmentation_prf(frame.labels, pred))
-        names.append(frame.name)
+                       max_frames: Optional[int] = None, sampling: str = "first", batch: int = 1) -> EvalResult:
+    """Overlap/Boundary P/R/F (REFERENCE.md section 2, mean over images) of `segmenter` on labelled frames.
+
+    Frames: `frame_indices(len(seq), every, max_frames, sampling)` of each sequence. With `batch` > 1 and a
+    segmenter that has `segment_batch(frames)`, frames are segmented that many at a time (faster for a network).
+    Labels are compared at the frames' full resolution.
+    """
+    per, names, per_seq, t_seg = [], [], [], 0.0
+    batched = batch > 1 and hasattr(segmenter, "segment_batch")
+    for seq in sequences:
+        idx = frame_indices(len(seq), every, max_frames, sampling)
+        scores = []
+        for s in range(0, len(idx), batch if batched else 1):
+            frames = [seq[i] for i in idx[s:s + (batch if batched else 1)]]
+            for f in frames:
+                if f.labels is None:
+                    raise DataError(f"{seq.name or seq.path}: frame {f.name}: no ground-truth labels to evaluate against")
+            t0 = time.perf_counter()
+            preds = segmenter.segment_batch(frames) if batched else [segmenter.segment(f) for f in frames]
+            t_seg += time.perf_counter() - t0
+            scores += [segmentation_prf(f.labels, p) for f, p in zip(frames, preds)]
+            names += [f.name for f in frames]
+        per += scores
+        if scores:
+            per_seq.append({"sequence": seq.name, "frames": len(idx), **mean_scores(scores).as_dict()})
     if not per:
         raise DataError("evaluate_segmenter: no frames")
-    return EvalResult(mean_scores(per), per, names, t_seg / len(per))
+    return EvalResult(mean_scores(per), per, names, t_seg / len(per), per_seq)
 
 
 TABLE_HEADER = ("| method | Overlap P | Overlap R | Overlap F | Boundary P | Boundary R | Boundary F | images |\n"

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Optional
-import cv2
 import numpy as np
 
 from mvss_geo.frame import RGBDFrame
 from mvss_geo.geometry import scale_intrinsics
+from mvss_geo.resize import resize_rgb
 
 
 def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -46,7 +46,7 @@ def downsample_frame(rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, factor
                 np.minimum(dmin, bm, out=dmin)
     out = np.where(n > 0, s / np.maximum(n, 1), np.float32(0.0)).astype(np.float32)
     out[(dmax - dmin) > np.float32(0.02) + np.float32(0.02) * dmax] = 0.0
-    rgb_s = cv2.resize(rgb[: hs * factor, : ws * factor], (ws, hs), interpolation=cv2.INTER_AREA)
+    rgb_s = resize_rgb(rgb[: hs * factor, : ws * factor], (ws, hs))
     return rgb_s, out, scale_intrinsics(K, 1.0 / factor, 1.0 / factor)
 
 

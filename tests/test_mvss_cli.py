@@ -57,12 +57,14 @@ def test_pose_source_names_come_from_the_registry(capsys):
     from mvss_geo.command_line import pose_source_names
     from odometry.registry import available
 
-    assert pose_source_names() == ["gt", *available()] and "fusion" in available()
-    assert list(POSES) == pose_source_names() and set(ALL_POSES) <= set(POSES)
+    assert pose_source_names() == ["gt", *available()]
+    # POSES is read when the command module is imported (other tests may register more backends later)
+    assert {"gt", "posegraph", "fusion", "sfm"} <= set(POSES) <= set(pose_source_names())
+    assert set(ALL_POSES) <= set(POSES)
     with pytest.raises(SystemExit):
         main(["adapt", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert " | ".join(pose_source_names()) in text
+    assert " | ".join(POSES) in text
 
 
 def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):

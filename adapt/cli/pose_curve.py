@@ -20,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("fresh", "online"), default="fresh",
                    help="fresh: a new network per prefix; online: one network continued on each longer prefix")
     p.add_argument("--keyframe-stride", type=int, default=8, help="keyframe stride of the tracking that is scored")
-    p.add_argument("--eval", default=None, metavar="START:END", help="frames to score (default: all)")
+    p.add_argument("--eval", default=None, metavar="START:STOP[:STEP]", help="frames to score (default: all)")
     p.add_argument("--size", default="{}x{}".format(*cfg.size), help="network input WIDTHxHEIGHT")
     p.add_argument("--batch-size", type=int, default=cfg.batch_size)
     p.add_argument("--lr", type=float, default=cfg.lr)
@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from adapt.pose.sequences import open_pose_sequence
     from adapt.pose.train import PoseTrainConfig
     from adapt.cli.train_pose import parse_size
+    from mvss_geo.command_line import parse_frame_range
     from mvss_geo.errors import ConfigError
     from mvss_geo.io_utils import atomic_write_json
 
@@ -53,13 +54,10 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         prefixes = [int(x) for x in args.prefixes.split(",") if x.strip()]
-        ev = None
-        if args.eval:
-            a, b = args.eval.split(":")
-            ev = range(int(a), int(b))
     except ValueError as exc:
-        raise ConfigError(f"--prefixes must be integers and --eval START:END, got {args.prefixes!r} / {args.eval!r}") from exc
+        raise ConfigError(f"--prefixes must be comma-separated integers, got {args.prefixes!r}") from exc
     seq = open_pose_sequence(args.sequence)
+    ev = range(len(seq))[parse_frame_range(args.eval, "--eval")] if args.eval else None
     train = [open_pose_sequence(s) for s in args.train] if args.train else None
     cfg = PoseTrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       max_gap=args.max_gap, seed=args.seed, pivot=args.pivot, symmetric=args.symmetric,

@@ -26,7 +26,7 @@ import numpy as np
 
 from adapt.checkpoint import DEFAULT_WEIGHTS, SUPERVISED_WEIGHTS, load_segmenter, read_checkpoint
 from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
-from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
+from adapt.mvss.evaluate import evaluate_run, mean_ate, summarize
 from adapt.mvss.pairs import PairSchedule, all_pairs
 from adapt.mvss.trainer import CHECKPOINT, adapt
 from mvss_geo.errors import ConfigError
@@ -320,7 +320,7 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
                               f"{curve_path} has no such point; delete {run_dir} to rerun the row")
         done = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
                      meta=meta, trajectory_dir=trajectory_dir).steps
-        h = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+        h = summarize(evaluate_run(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
         points.append({"scenes": k, "steps": n, "heldout_scenes": h})
         atomic_write_json(curve_path, points)
         log.info("row %s: after %d scenes' share (%d steps) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
@@ -372,8 +372,8 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
         else:  # ground truth: 0, or the sweep's perturbed trajectory's own ATE
             row["ate_m"] = mean_ate(res.trajectories, adapt_seqs)
     t0 = time.perf_counter()
-    row["adapted_scenes"] = summarize(evaluate_segmenter(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
-    row["heldout_scenes"] = summarize(evaluate_segmenter(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["adapted_scenes"] = summarize(evaluate_run(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["heldout_scenes"] = summarize(evaluate_run(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["eval_seconds"] = time.perf_counter() - t0
     if overrides is not None and curve is not None:
         row["curve"] = curve + [{"scenes": len(adapt_seqs), "steps": row["run"]["steps"],

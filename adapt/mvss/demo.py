@@ -7,7 +7,7 @@ from typing import Callable, Optional
 
 from adapt.checkpoint import load_segmenter
 from adapt.mvss.config import AdaptConfig
-from adapt.mvss.evaluate import evaluate_segmenter, mean_ate, summarize
+from adapt.mvss.evaluate import evaluate_run, mean_ate, summarize
 from adapt.mvss.report import overlay_indices, write_overlays
 from adapt.mvss.trainer import adapt
 from mvss_geo.io_utils import atomic_write_json
@@ -32,16 +32,16 @@ def run_demo(out_dir: Path, frames: int = 96, size: tuple[int, int] = (320, 240)
     seq.name = f"target-{scene:04d}"
     from adapt.checkpoint import SUPERVISED_WEIGHTS
 
-    supervised = summarize(evaluate_segmenter(load_segmenter(SUPERVISED_WEIGHTS), [seq])) \
+    supervised = summarize(evaluate_run(load_segmenter(SUPERVISED_WEIGHTS), [seq])) \
         if SUPERVISED_WEIGHTS.is_file() else None
     seg = load_segmenter(weights)
-    before = summarize(evaluate_segmenter(seg, [seq]))
+    before = summarize(evaluate_run(seg, [seq]))
     before_preds = seg.segment_batch([seq[i] for i in overlay_indices(seq, 3)])
     cfg = AdaptConfig(pose=pose, gap=gap, checkpoint_every=0, **({"lr": lr} if lr is not None else {}))
     print_fn(f"adapting the pretrained network with {pose} poses on {len(seq) - gap} frame pairs ...")
     res = adapt([seq], seg, cfg, out_dir=out_dir / "run", resume=False, progress=progress,
                 meta={"command": "mvss demo"})
-    after = summarize(evaluate_segmenter(seg, [seq]))
+    after = summarize(evaluate_run(seg, [seq]))
     overlays = write_overlays(seg, seq, out_dir / "overlays", 3, before=before_preds,
                               names=("before (pretrained)", "after (adapted)"))
     ate = mean_ate(res.trajectories, [seq]) if pose not in ("gt", "sfm") else (0.0 if pose == "gt" else None)

@@ -21,7 +21,7 @@ import numpy as np
 from mvss_geo.datasets import SubsetSequence
 from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDSequence
-from mvss_geo.metrics.trajectory import ate
+from mvss_geo.metrics import ate_rmse
 from adapt.pose.baselines import ConstantVelocityPoseSource, IdentityPoseSource
 from adapt.pose.data import FrameCache
 from adapt.pose.source import SfMPoseSource
@@ -30,16 +30,12 @@ from adapt.pose.train import PoseTrainConfig, train_pose
 log = logging.getLogger(__name__)
 
 
-def trajectory_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
-    """SE(3)-aligned ATE RMSE (metres) of poses in correspondence with the sequence's ground truth.
-
-    Stationary estimates (the identity baseline) are scored too: mvss_geo.metrics aligns them by
-    their centroid.
-    """
-    gt = sequence.gt_poses
-    if gt is None:
+def sequence_ate(sequence: RGBDSequence, T_world_cam: np.ndarray) -> float:
+    """`mvss_geo.metrics.ate_rmse` of poses of `sequence`; a ConfigError when it has no ground truth."""
+    value = ate_rmse(sequence.gt_poses, T_world_cam)
+    if value is None:
         raise ConfigError(f"{sequence.name or sequence.path}: no ground-truth poses to compute ATE against")
-    return float(ate(gt, T_world_cam, align="se3").stats.rmse)
+    return value
 
 
 def pose_curve(
@@ -85,8 +81,8 @@ def pose_curve(
     ev = SubsetSequence(sequence, eval_indices) if eval_indices is not None else sequence
     full = FrameCache(train, cfg.size, max(split(prefixes[-1])))
     out = {"eval_frames": len(ev), "config": cfg.to_dict(), "points": [],
-           "identity_ate_m": trajectory_ate(ev, IdentityPoseSource().track(ev).T_world_cam),
-           "constvel_ate_m": trajectory_ate(ev, ConstantVelocityPoseSource().track(ev).T_world_cam)}
+           "identity_ate_m": sequence_ate(ev, IdentityPoseSource().track(ev).T_world_cam),
+           "constvel_ate_m": sequence_ate(ev, ConstantVelocityPoseSource().track(ev).T_world_cam)}
     if mode not in ("fresh", "online"):
         raise ConfigError(f"pose-curve mode must be 'fresh' or 'online', got {mode!r}")
     out["mode"] = mode
@@ -105,7 +101,7 @@ def pose_curve(
             state = res.state()
         train_s = time.perf_counter() - t0
         traj = SfMPoseSource(net=res.net, size=cfg.size, keyframe_stride=keyframe_stride).track(ev)
-        point = {"frames": n, "steps": res.step, "ate_m": trajectory_ate(ev, traj.T_world_cam),
+        point = {"frames": n, "steps": res.step, "ate_m": sequence_ate(ev, traj.T_world_cam),
                  "invalid_frames": int((~traj.valid).sum()), "train_s": train_s,
                  "final_loss": res.history[-1]["loss"] if res.history else float("nan")}
         log.info("prefix %d: ATE %.4f m (%d frames flagged), %.0f s", n, point["ate_m"], point["invalid_frames"], train_s)

@@ -9,13 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import numpy as np
 import torch
 
 from adapt.pose.config import DEFAULT_SIZE
 from mvss_geo.frame import RGBDFrame, RGBDSequence
-from mvss_geo.geometry import scale_intrinsics
+from mvss_geo.resize import resize_rgbd
 
 
 
@@ -31,28 +30,13 @@ class PoseNetFrame:
         return self.rgb.float() / 255.0
 
 
-def resize_depth(depth_m: np.ndarray, size: tuple[int, int], min_valid: float = 0.5) -> np.ndarray:
-    """Area-resize depth averaging only valid (> 0) pixels; 0 where fewer than `min_valid` are valid."""
-    w, h = size
-    if depth_m.shape == (h, w):
-        return depth_m.astype(np.float32)
-    valid = (depth_m > 0).astype(np.float32)
-    s = cv2.resize(depth_m.astype(np.float32) * valid, (w, h), interpolation=cv2.INTER_AREA)
-    n = cv2.resize(valid, (w, h), interpolation=cv2.INTER_AREA)
-    return np.where(n >= min_valid, s / np.maximum(n, 1e-6), 0).astype(np.float32)
-
-
 def prepare_frame(frame: RGBDFrame, size: tuple[int, int] = DEFAULT_SIZE) -> PoseNetFrame:
-    """Resize an RGBDFrame to `size` = (width, height) and convert it to tensors."""
-    w, h = size
-    rgb = frame.rgb
-    if rgb.shape[:2] != (h, w):
-        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-    depth = resize_depth(frame.depth_m, size)
-    K = scale_intrinsics(frame.K, w / frame.width, h / frame.height)
+    """Resize an RGBDFrame to `size` = (width, height) (mvss_geo.resize: area colour, valid-mean depth)
+    and convert it to tensors."""
+    rgb, depth, K = resize_rgbd(frame.rgb, frame.depth_m, frame.K, size, depth="valid_mean", upscale="area")
     return PoseNetFrame(
         rgb=torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
-        depth=torch.from_numpy(depth)[None],
+        depth=torch.from_numpy(np.asarray(depth, dtype=np.float32))[None],
         K=torch.from_numpy(K.astype(np.float32)),
     )
 

@@ -1,10 +1,10 @@
 """Sequence arguments of the pose commands: dataset folders, or synthetic target scenes rendered on the fly.
 
 `synth:SEED` or `synth:SEED:FRAMES` renders target-domain scene SEED of
-mvss_geo.synth (developer B's generator) at 320x240 (FRAMES default 64);
-anything else is opened with mvss_geo.datasets.open_sequence; `PATH@START:END`
-takes frames START..END-1 of it (positions, END optional), e.g. to train on one
-part of a video and evaluate on another (`odometry compare PATH --start A --end B`).
+mvss_geo.synth at 320x240 (FRAMES default 64); anything else is opened with
+mvss_geo.datasets.open_sequence; `PATH@START:STOP[:STEP]` takes those frames of it
+(the --frames syntax, attached to one path because --train takes several), e.g. to
+train on one part of a video and evaluate on another (`odometry compare PATH --frames A:B`).
 """
 from __future__ import annotations
 
@@ -28,22 +28,18 @@ def open_pose_sequence(spec: str, max_frames: Optional[int] = None, size: tuple[
         if max_frames is not None:
             frames = min(frames, max_frames)
         return render_sequence(SynthConfig.for_domain("target"), seed, frames, size)
+    from mvss_geo.command_line import parse_frame_range
     from mvss_geo.datasets import SubsetSequence, open_sequence
 
-    rng = None
+    frames = None
     if "@" in spec:
-        spec, _, part = spec.rpartition("@")
-        try:
-            a, _, b = part.partition(":")
-            rng = (int(a or 0), int(b) if b else None)
-        except ValueError as exc:
-            raise ConfigError(f"{spec}@{part}: a frame range is written PATH@START:END") from exc
+        spec, _, frames = spec.rpartition("@")
     seq = open_sequence(spec)
-    if rng is not None:
-        end = len(seq) if rng[1] is None else min(rng[1], len(seq))
-        if not 0 <= rng[0] < end:
-            raise ConfigError(f"{spec}@{part}: empty frame range for a sequence of {len(seq)} frames")
-        seq = SubsetSequence(seq, range(rng[0], end))
+    if frames is not None:
+        idx = range(len(seq))[parse_frame_range(frames, f"{spec}@")]
+        if not len(idx):
+            raise ConfigError(f"{spec}@{frames}: empty frame range for a sequence of {len(seq)} frames")
+        seq = SubsetSequence(seq, idx)
     if max_frames is not None and max_frames < len(seq):
         seq = SubsetSequence(seq, range(max_frames))
     return seq

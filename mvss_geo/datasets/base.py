@@ -71,15 +71,6 @@ def read_labels(path: Path) -> np.ndarray:
     return img.astype(np.int32)
 
 
-def resize_nearest(img: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Nearest-neighbour resize with the pixel-centre convention of geometry.scale_intrinsics
-    (destination pixel x samples source floor((x + 0.5) * W_src / W_dst))."""
-    h, w = img.shape[:2]
-    rows = np.minimum(((np.arange(height) + 0.5) * (h / height)).astype(np.int64), h - 1)
-    cols = np.minimum(((np.arange(width) + 0.5) * (w / width)).astype(np.int64), w - 1)
-    return img[rows[:, None], cols[None, :]]
-
-
 # -------------------------------------------------------------- intrinsics
 def read_K_txt(path: Path) -> np.ndarray:
     """3x3 K from a text file of 3 rows (or 9 numbers / fx fy cx cy on one line)."""

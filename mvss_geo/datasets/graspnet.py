@@ -19,10 +19,11 @@ from typing import Optional, Union
 
 import numpy as np
 
-from mvss_geo.datasets.base import FileSequence, FrameFiles, pair_by_number, resize_nearest, scan_numbered
+from mvss_geo.datasets.base import FileSequence, FrameFiles, pair_by_number, scan_numbered
 from mvss_geo.errors import DataError
 from mvss_geo.frame import validate_intrinsics
 from mvss_geo.geometry import crop_intrinsics, scale_intrinsics
+from mvss_geo.resize import resize_nearest, resize_rgbd
 
 log = logging.getLogger(__name__)
 
@@ -120,17 +121,13 @@ class GraspNetSequence(FileSequence):
 
 
 def _eval_crop(rgb, depth, labels, K, files: FrameFiles):
-    import cv2
-
     if rgb.shape[:2] != (720, 1280):
         raise DataError(f"{files.color}: eval_crop needs 1280x720 images, got {rgb.shape[1]}x{rgb.shape[0]}")
     x0, x1 = EVAL_CROP_X
     w, h = EVAL_SIZE
-    rgb = cv2.resize(np.ascontiguousarray(rgb[:, x0:x1]), (w, h), interpolation=cv2.INTER_AREA)
-    depth = resize_nearest(depth[:, x0:x1], w, h)
+    rgb, depth, K = resize_rgbd(np.ascontiguousarray(rgb[:, x0:x1]), depth[:, x0:x1], crop_intrinsics(K, x0, 0), (w, h))
     if labels is not None:
-        labels = resize_nearest(labels[:, x0:x1], w, h)
-    K = scale_intrinsics(crop_intrinsics(K, x0, 0), w / (x1 - x0), h / 720.0)
+        labels = resize_nearest(labels[:, x0:x1], (w, h))
     return rgb, np.ascontiguousarray(depth), None if labels is None else np.ascontiguousarray(labels), K
 
 

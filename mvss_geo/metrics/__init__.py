@@ -6,7 +6,7 @@
 """
 from mvss_geo.metrics.segmentation import SegmentationScores, mean_scores, segmentation_prf
 from mvss_geo.metrics.trajectory import (ATEResult, MotionRatios, RPEResult, Stats, align_trajectory, associate, ate,
-                                         motion_ratios, rpe, umeyama)
+                                         ate_rmse,                                          motion_ratios, rpe, umeyama)
 
-__all__ = ["ate", "rpe", "motion_ratios", "MotionRatios", "associate", "umeyama", "align_trajectory", "ATEResult", "RPEResult", "Stats",
+__all__ = ["ate", "ate_rmse", "rpe", "motion_ratios", "MotionRatios", "associate", "umeyama", "align_trajectory", "ATEResult", "RPEResult", "Stats",
            "segmentation_prf", "mean_scores", "SegmentationScores"]

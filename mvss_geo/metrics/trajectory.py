@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -246,6 +246,17 @@ def ate(ref: TrajectoryLike, est: TrajectoryLike, align: str = "se3", max_diff: 
     err = np.linalg.norm(A[:, :3, 3] - B_al[:, :3, 3], axis=1)
     return ATEResult(stats=Stats.of(err), errors=err, timestamps=np.asarray(stamps), positions_ref=A[:, :3, 3],
                      positions_est_aligned=B_al[:, :3, 3], T_align=T_align, scale=s, align=align)
+
+
+def ate_rmse(gt_poses: Optional[np.ndarray], T_world_cam: np.ndarray, align: str = "se3") -> Optional[float]:
+    """ATE RMSE (metres, `align`-aligned) of poses in frame-by-frame correspondence with the ground truth
+    `gt_poses` (N x 4 x 4; frames without a ground-truth pose are NaN and skipped); None without ground truth.
+
+    Stationary estimates (the identity baseline) are scored too: `align_trajectory` aligns them by their centroid.
+    """
+    if gt_poses is None:
+        return None
+    return float(ate(np.asarray(gt_poses), np.asarray(T_world_cam), align=align).stats.rmse)
 
 
 def rpe(ref: TrajectoryLike, est: TrajectoryLike, delta: int = 1, align: str = "none",

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     table = format_table(results)
     print(table)
     clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
-    cmd = (f"odometry compare {args.sequence} --start {args.start} --end {args.end} --stride {args.stride} "
+    cmd = (f"odometry compare {args.sequence} --frames {args.start}:{'' if args.end is None else args.end}:{args.stride} "
            f"--backends '{args.backends}' --out {args.out}")
     atomic_write_json(out / "results.json", {"sequence": str(args.sequence), "frames": len(seq), "command": cmd,
                                              "results": clean})

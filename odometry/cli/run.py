@@ -3,16 +3,17 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, positive_int
+from mvss_geo.command_line import FRAMES_HELP, INTRINSICS_HELP, nonnegative_int, positive_int
 
 OUTPUTS = {"out": "file", "report": "file"}
 
 
 def add_range_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequence", help="RGB-D sequence folder (any layout open_sequence reads)")
-    p.add_argument("--start", type=nonnegative_int, default=0, help="first frame (position in the sequence)")
-    p.add_argument("--end", type=positive_int, default=None, help="stop before this frame")
-    p.add_argument("--stride", type=positive_int, default=1, help="take every n-th frame")
+    p.add_argument("--frames", default=None, metavar="START:STOP[:STEP]", help=FRAMES_HELP)
+    p.add_argument("--start", type=nonnegative_int, default=0, help="first frame (older form of --frames START:)")
+    p.add_argument("--end", type=positive_int, default=None, help="stop before this frame (older form of --frames :STOP)")
+    p.add_argument("--stride", type=positive_int, default=1, help="take every n-th frame (older form of --frames ::STEP)")
     p.add_argument("--layout", default="auto", help="reader layout (auto-detected by default)")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
     p.add_argument("--open3d-threads", type=nonnegative_int, default=0, metavar="N",
@@ -21,12 +22,28 @@ def add_range_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def open_input(args: argparse.Namespace):
-    """The frames of SEQUENCE that --start/--end/--stride/--layout/--intrinsics select."""
+    """The frames of SEQUENCE that --frames (or --start/--end/--stride), --layout and --intrinsics select."""
     from mvss_geo.command_line import reader_options
     from odometry.pipeline import open_range
 
+    if args.frames:
+        frames_to_range(args)
+
     return open_range(args.sequence, args.start, args.end, args.stride, args.layout,
                       **reader_options(args.intrinsics))
+
+
+def frames_to_range(args: argparse.Namespace) -> None:
+    """Set args.start/end/stride from --frames START:STOP[:STEP] (non-negative positions)."""
+    from mvss_geo.command_line import parse_frame_range
+    from mvss_geo.errors import ConfigError
+
+    if (args.start, args.end, args.stride) != (0, None, 1):
+        raise ConfigError("--frames and --start/--end/--stride: give one of the two")
+    r = parse_frame_range(args.frames)
+    if (r.start is not None and r.start < 0) or (r.stop is not None and r.stop < 1):
+        raise ConfigError(f"--frames {args.frames!r}: START must be >= 0 and STOP >= 1 (positions in the sequence)")
+    args.start, args.end, args.stride = r.start or 0, r.stop, r.step or 1
 
 
 def apply_open3d_threads(args: argparse.Namespace) -> None:
