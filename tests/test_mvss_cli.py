@@ -1,5 +1,6 @@
 """CLI smoke tests of `mvss adapt`, `mvss demo`, `mvss consistency`, `mvss compare` (tiny inputs, gt poses)."""
 import json
+import math
 import subprocess
 import sys
 
@@ -96,18 +97,38 @@ def test_demo_tiny(tmp_path, tiny_ckpt, capsys):
     out = capsys.readouterr().out
     assert "Overlap F" in out and "adapted" in out
     res = json.loads((tmp_path / "demo.json").read_text())
-    assert {"before", "after"} <= set(res)
+    keys = ("overlap_f", "boundary_f")
+    before, after = ([res[w][k] for k in keys] for w in ("before", "after"))
+    assert all(math.isfinite(v) and 0.0 <= v <= 100.0 for v in before + after), res
+    assert before != after, "adapting changed no score: the network was not trained"
+    row = next(line for line in out.splitlines() if line.startswith("adapted"))
+    assert f"{after[0]:.1f}" in row and f"{after[1]:.1f}" in row  # the printed numbers are the saved ones
     assert list((tmp_path / "overlays").glob("*.png"))
 
 
-def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys):
-    rc = main(["consistency", "../shared/data/tote-sample", "--frames", "0:12", "--weights", tiny_ckpt,
+def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys, shared_data):
+    rc = main(["consistency", str(shared_data / "tote-sample"), "--frames", "0:12", "--weights", tiny_ckpt,
                "--gap", "2", "--score-stride", "4", "--out", str(tmp_path / "c.json")])
-    if rc != 0:
-        pytest.skip("tote-sample not readable here")
+    assert rc == 0, capsys.readouterr().err
     res = json.loads((tmp_path / "c.json").read_text())["results"][0]
-    assert 0.0 <= res["score"] <= 1.0 or res["score"] != res["score"]  # a share, or NaN when nothing is counted
     assert res["pairs"] >= 2
+    if math.isnan(res["score"]):  # undefined only when no object was matched on any pair, and it says so
+        assert res["mean_matched_objects"] == 0 and "undefined" in capsys.readouterr().out
+    else:
+        assert 0.0 <= res["score"] <= 1.0
+
+
+def test_consistency_score_is_a_share_where_objects_are_seen(tmp_path, tiny_ckpt, capsys):
+    from mvss_geo.datasets.graspnet_writer import write_dataset
+    from mvss_geo.synth import SynthConfig
+
+    write_dataset(tmp_path / "data", SynthConfig.for_domain("target"), scenes=1, frames=8, split="adapt", size=(64, 48))
+    rc = main(["consistency", str(tmp_path / "data" / "scenes" / "scene_0000"), "--weights", tiny_ckpt,
+               "--gap", "2", "--score-stride", "2", "--out", str(tmp_path / "c.json")])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads((tmp_path / "c.json").read_text())["results"][0]
+    assert res["pairs"] >= 2 and res["mean_matched_objects"] > 0
+    assert math.isfinite(res["score"]) and 0.0 < res["score"] <= 1.0, res
 
 
 def test_compare_tiny(tmp_path, tiny_ckpt):
