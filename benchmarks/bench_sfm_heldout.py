@@ -9,9 +9,8 @@ constant velocity. Writes OUT/results.json (atomically) and OUT/table.md.
     OMP_NUM_THREADS=1 python benchmarks/bench_sfm_heldout.py --seeds 0,1,2 --out runs/bench_sfm_heldout
     # backends: --backends "sfm(weights=W;threads=1;keyframe_stride=1;self_train_steps=400),constvel,identity"
 
-Each self-trained `sfm` backend trains for minutes per scene (800 steps: ~3 min on one core; the
-default specs are the recommended 800 cosine-decayed steps and the seventh session's 400 constant-rate
-ones, docs/sfm.md "Eighth session").
+Each self-trained `sfm` backend trains for minutes per scene (800 steps: ~3 min on one core); the
+default specs are the recommended 800 self-training steps and the cheaper 400 (docs/sfm.md).
 """
 from __future__ import annotations
 
@@ -23,8 +22,7 @@ import numpy as np
 
 DEFAULT_WEIGHTS = "adapt/weights/pose_synth_target.pt"
 DEFAULT_BACKENDS = (f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=800),"
-                    f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=400;"
-                    "self_train_lr_schedule=constant),"
+                    f"sfm(weights={DEFAULT_WEIGHTS};threads=1;keyframe_stride=1;self_train_steps=400),"
                     "constvel,identity")
 
 

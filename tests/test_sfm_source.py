@@ -99,8 +99,8 @@ def test_self_training_on_the_tracked_sequence(tmp_path):
         SfMPoseSource(weights=str(path), self_train_steps=-1)
 
 
-def test_self_training_options_reach_the_training(tmp_path, monkeypatch):
-    """self_train_lr_schedule and self_train_depth_weight are what the self-training uses; bad values are refused."""
+def test_self_training_uses_the_checkpoints_loss_with_a_cosine_decay(tmp_path, monkeypatch):
+    """The self-training trains with the checkpoint's loss and a cosine-decayed learning rate."""
     import adapt.pose.train as train_module
     from adapt.pose.train import PoseTrainConfig, train_pose
 
@@ -115,13 +115,5 @@ def test_self_training_options_reach_the_training(tmp_path, monkeypatch):
         return real(net, sequences, size, steps, loss, **kw)
 
     monkeypatch.setattr(train_module, "continue_training", spy)
-    src = SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=2, threads=1,
-                        self_train_lr_schedule="constant", self_train_depth_weight=5.0)
-    src.track(plane_sequence(6))
-    assert seen["lr_schedule"] == "constant" and seen["loss"].depth_weight == 5.0
     SfMPoseSource(weights=str(path), keyframe_stride=1, self_train_steps=2, threads=1).track(plane_sequence(6))
-    assert seen["lr_schedule"] == "cosine" and seen["loss"].depth_weight == 0.0  # the defaults
-    with pytest.raises(ConfigError, match="lr_schedule"):
-        SfMPoseSource(weights=str(path), self_train_lr_schedule="step")
-    with pytest.raises(ConfigError, match="depth_weight"):
-        SfMPoseSource(weights=str(path), self_train_depth_weight=-1)
+    assert seen["lr_schedule"] == "cosine" and seen["loss"].depth_weight == 0.0

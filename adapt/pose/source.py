@@ -19,10 +19,8 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
 from adapt.pose.checkpoint import load_pose_network
 from adapt.pose.data import DEFAULT_SIZE, PoseNetFrame, prepare_frame
-from adapt.pose.losses import PoseLossConfig
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
-from adapt.pose.train import LR_SCHEDULES
 
 log = logging.getLogger(__name__)
 
@@ -63,19 +61,10 @@ class SfMPoseSource(PoseSource):
             from the given weights; `estimate` does not train (it uses the network of the last `track`);
             the weights file is not changed.
         self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
-        self_train_depth_weight: weight of the geometric depth-consistency term in that training
-            (PoseLossConfig.depth_weight; default: the checkpoint's, 0 for the shipped weights).
-        self_train_lr_schedule: "cosine" (the checkpoint's learning rate decayed to 0 over the
-            self-training steps: on twelve held-out synthetic scenes no scene worse than constant
-            velocity in two seeds, mean ATE 0.75 / 0.95 cm against 0.99 with "constant" and two
-            losses; docs/sfm.md) or "constant" (the checkpoint's learning rate throughout).
+            The self-training uses the checkpoint's loss, with its learning rate decayed to 0 over the
+            steps (cosine), so the network that tracks is a settled point of the training rather than one
+            noisy Adam iterate (docs/sfm.md, "Defaults and why").
         seed: pair order of the self-training (deterministic for a seed).
-        motion_gain: factor on every predicted pose vector (1: the network as it is), or "auto": in
-            `track` (after any self-training), the gain with which the chained steps explain views a
-            few frames apart best (`calibrate_gain`, adapt.pose.gain; no labels), used from then on,
-            `estimate` included.
-        gain_pairs: how many view pairs (evenly spread over the sequence) that fit scores.
-        gain_size: (width, height) of the fit's loss; default twice the network size, at most the frames' own.
     """
 
     name = "sfm"
@@ -84,10 +73,7 @@ class SfMPoseSource(PoseSource):
                  size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
                  max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
                  refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None,
-                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None,
-                 self_train_depth_weight: Optional[float] = None, self_train_lr_schedule: str = "cosine",
-                 seed: int = 0,
-                 motion_gain: float | str = 1.0, gain_pairs: int = 64, gain_size: Optional[Sequence[int]] = None) -> None:
+                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0) -> None:
         if (weights is None) == (net is None):
             raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
         config: dict = {}
@@ -109,25 +95,7 @@ class SfMPoseSource(PoseSource):
             raise ConfigError(f"sfm pose source: self_train_steps must be >= 0, got {self_train_steps}")
         self.self_train_steps = int(self_train_steps)
         self.self_train_max_gap = self_train_max_gap
-        if self_train_depth_weight is not None and not float(self_train_depth_weight) >= 0:
-            raise ConfigError(f"sfm pose source: self_train_depth_weight must be >= 0, got {self_train_depth_weight}")
-        if self_train_lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(f"sfm pose source: self_train_lr_schedule must be one of {LR_SCHEDULES}, "
-                              f"got {self_train_lr_schedule!r}")
-        self.self_train_lr_schedule = self_train_lr_schedule
-        self.self_train_depth_weight = None if self_train_depth_weight is None else float(self_train_depth_weight)
         self.seed = int(seed)
-        self.auto_gain = motion_gain == "auto"
-        try:
-            self.motion_gain = 1.0 if self.auto_gain else float(motion_gain)
-        except (TypeError, ValueError):
-            raise ConfigError(f"sfm pose source: motion_gain must be a positive number or 'auto', got {motion_gain!r}")
-        if not self.motion_gain > 0:
-            raise ConfigError(f"sfm pose source: motion_gain must be a positive number or 'auto', got {motion_gain!r}")
-        if int(gain_pairs) < 1:
-            raise ConfigError(f"sfm pose source: gain_pairs must be >= 1, got {gain_pairs}")
-        self.gain_pairs = int(gain_pairs)
-        self.gain_size = _size_option(gain_size, "gain_size")
         self._train_config = config
         # each track() self-trains from these weights, so its result depends on its sequence alone
         self._given_weights = ({k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -139,11 +107,9 @@ class SfMPoseSource(PoseSource):
     def predict(self, pairs: Sequence[tuple[PoseNetFrame, PoseNetFrame]]) -> tuple[np.ndarray, np.ndarray]:
         """T_ref_tgt for (target, reference) prepared pairs: ([B x 4 x 4] float64, [B] mean explainability).
 
-        The network's vectors are scaled by the motion gain; with `refine_steps` > 0 they are then
-        refined photometrically (adapt.pose.refine).
+        With `refine_steps` > 0 the network's vectors are refined photometrically (adapt.pose.refine).
         """
         vec, pivot, masks = self._network_vectors(pairs)
-        vec = vec * self.motion_gain
         if self.refine_steps > 0:
             tgt = torch.stack([t.rgb_float() for t, _ in pairs])
             ref = torch.stack([r.rgb_float() for _, r in pairs])
@@ -174,48 +140,6 @@ class SfMPoseSource(PoseSource):
         pivot = pivot_from_depth(depth) if getattr(self.net, "pivot", "none") == "depth" else None
         return pose[:, 0], pivot, masks
 
-    def calibrate_gain(self, sequence: RGBDSequence) -> float:
-        """Fit the motion gain (adapt.pose.gain) on `sequence` and use it from now on; returns the seconds.
-
-        The network's steps of `track` (same keyframes) are scaled by g and chained; the chained
-        poses between frames `span` = max(4, 2 x keyframe_stride) apart, at `gain_pairs` evenly
-        spread starts, are scored by the view-synthesis loss (L1, 4 scales) at `gain_size`.
-        """
-        from adapt.pose.gain import fit_motion_gain, span_loss_of_gain
-
-        t0 = time.perf_counter()
-        n, s = len(sequence), self.keyframe_stride
-        keyframes = [self._keyframe_of(j) for j in range(1, n)]
-        small = [prepare_frame(sequence[i], self.size) for i in range(n)]
-        vecs, pivots = [], []
-        for a in range(1, n, self.batch_size):
-            js = range(a, min(n, a + self.batch_size))
-            vec, pivot, _ = self._network_vectors([(small[keyframes[j - 1]], small[j]) for j in js])
-            vecs.append(vec)
-            pivots.append(pivot)
-        vec = torch.cat(vecs)
-        pivot = None if pivots[0] is None else torch.cat(pivots)
-        span = min(max(4, 2 * s), n - 1)
-        starts = sorted({int(round(i)) for i in np.linspace(0, n - 1 - span, min(n - span, self.gain_pairs))})
-        spans = [(i, i + span) for i in starts]
-        w, h = self.size
-        size = self.gain_size or (min(2 * w, sequence[0].width), min(2 * h, sequence[0].height))
-        big = {i: prepare_frame(sequence[i], size) for i in {i for pair in spans for i in pair}}
-        loss_at = span_loss_of_gain(vec, pivot, self.net.rotation, keyframes, spans,
-                                    torch.stack([big[a].rgb_float() for a, _ in spans]),
-                                    torch.stack([big[b].rgb_float() for _, b in spans]),
-                                    torch.stack([big[a].depth for a, _ in spans]),
-                                    torch.stack([big[a].K for a, _ in spans]),
-                                    PoseLossConfig(photometric="l1", use_exp=False))
-        fit = fit_motion_gain(loss_at)
-        self.motion_gain = fit.gain
-        seconds = time.perf_counter() - t0
-        log.log(logging.WARNING if fit.at_edge else logging.INFO,
-                "sfm: motion gain %.3f fitted on %d spans of %d frames of %s at %dx%d (%.0f s)%s", fit.gain,
-                len(spans), span, sequence.name or "the sequence", size[0], size[1], seconds,
-                ": at the edge of the searched range, the network's motion is far off" if fit.at_edge else "")
-        return seconds
-
     def _relative(self, T_fwd: np.ndarray, T_bwd: np.ndarray, fit_f: float, fit_b: float) -> RelativePose:
         fwd = RelativePose(T_fwd, True, float(fit_f))
         bwd = RelativePose(T_bwd, True, float(fit_b))
@@ -239,25 +163,21 @@ class SfMPoseSource(PoseSource):
         saved = self._train_config
         t0 = time.perf_counter()
         result = continue_training(self.net, [sequence], self.size, self.self_train_steps,
-                                   checkpoint_loss_config(saved.get("loss"), self.net, **self._self_train_loss_override()),
+                                   checkpoint_loss_config(saved.get("loss"), self.net),
                                    lr=float(saved.get("lr", 2e-4)), seed=self.seed,
                                    batch_size=int(saved.get("batch_size", 4)), min_gap=int(saved.get("min_gap", 1)),
                                    max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)),
                                    weights=self._given_weights, progress=progress,
-                                   lr_schedule=self.self_train_lr_schedule)
+                                   lr_schedule="cosine")
         self.net = result.net
         seconds = time.perf_counter() - t0
         log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", result.step,
                  sequence.name or "the sequence", seconds, result.history[-1]["loss"] if result.history else float("nan"))
         return seconds
 
-    def _self_train_loss_override(self) -> dict:
-        return {} if self.self_train_depth_weight is None else {"depth_weight": self.self_train_depth_weight}
-
     def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0
-        and `calibrate_gain` when motion_gain="auto"; their time is counted in frame 0's ms, so the mean
-        ms/frame includes it and the median does not).
+        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0;
+        its time is counted in frame 0's ms, so the mean ms/frame includes it and the median does not).
 
         With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
         frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
@@ -269,8 +189,6 @@ class SfMPoseSource(PoseSource):
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
         train_ms = self.self_train(sequence, progress) * 1e3 if self.self_train_steps > 0 else 0.0
-        if self.auto_gain and n > 1:
-            train_ms += self.calibrate_gain(sequence) * 1e3
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
         poses = np.zeros((n, 4, 4))
