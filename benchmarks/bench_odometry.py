@@ -1,4 +1,4 @@
-"""Benchmark of the geometric pose backends (issue 5).
+"""Benchmark of the geometric pose backends.
 
 Per sequence and backend: ATE RMSE / max (SE(3)-aligned, against the sequence's
 ground truth), RPE per frame, median ms/frame, and the ratios against the plain

@@ -5,7 +5,7 @@
 Prints the median wall time per frame of Segmenter.segment (resize, network, clustering,
 nearest upsampling to 640x480) and of its two parts. Uses a real 640x480 frame of
 ../shared/data/ucn-demo when present, else a rendered synthetic target frame.
-The target (issue 4) is < 0.5 s on 2 CPU cores.
+The target is < 0.5 s per frame on 2 CPU cores.
 """
 from __future__ import annotations
 

@@ -4,8 +4,8 @@
     python benchmarks/bench_sfm.py --recommended     # the configuration of the shipped weights:
                                                      # --photometric ssim --auto-mask --no-exp --symmetric --pivot depth
 
-Prints the median step time and the machine load around it (the 2 cores are shared by several
-developers: compare against the same-run reference, a forward pass only, not across runs).
+Prints the median step time and the machine load around it (on a shared machine, compare against the
+same-run reference, a forward pass only, not across runs).
 Random images and depth; the timing does not depend on the content.
 """
 from __future__ import annotations

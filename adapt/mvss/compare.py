@@ -1,7 +1,7 @@
 """The paper's Table I / Table II on the synthetic target benchmark (`mvss compare`).
 
 Rows (Table I): the pretrained network, the supervised network (trained with
-target labels, D's checkpoint), MVSS self-supervised with each pose source, MVSS
+target labels: adapt/weights/seg_small_supervised.pt), MVSS self-supervised with each pose source, MVSS
 as published (`AdaptConfig.paper()`, without this repository's background terms)
 and MVSS without the dense loss. Table II: MVSS with the default pose source at
 several frame gaps. Every MVSS row adapts the pretrained network in one online

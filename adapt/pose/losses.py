@@ -18,8 +18,8 @@ already below the warped one (static camera, textureless or moving content).
 w * mean_p |z_r(p) - D_r(p')| / (z_r + D_r): the target's points moved by the
 pose must land at the reference's own sensor depth (this needs the reference
 depth too). Meant to pin the size of the motion, which photometry over smooth
-texture constrains only weakly; measured in the self-training it corrects some
-sizes and spoils others (docs/sfm.md, "Eighth session"), so it is off by default.
+texture constrains only weakly; in self-training on held-out synthetic scenes it
+corrected some sizes and spoiled others (docs/sfm.md), so it is off by default.
 """
 from __future__ import annotations
 
