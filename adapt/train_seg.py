@@ -16,7 +16,6 @@ non-finite weights, so a checkpoint is never poisoned.
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -31,6 +30,7 @@ from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.losses import ucn_losses
 from adapt.networks import EmbeddingNet
 from adapt.preprocess import PIXEL_MEAN_RGB, resize_frame_arrays, resize_nearest
+from adapt.seg_config import TrainConfig  # noqa: F401 (re-exported: adapt.train_seg.TrainConfig)
 from adapt.segmenter import ClusterOptions
 from mvss_geo.errors import ConfigError, DataError, MvssError
 from mvss_geo.frame import RGBDFrame
@@ -40,39 +40,6 @@ log = logging.getLogger(__name__)
 
 class TrainingError(MvssError):
     """Training cannot go on (e.g. the loss stayed non-finite for many steps)."""
-
-
-@dataclass
-class TrainConfig:
-    """Options of `train_segmentation` (stored in checkpoints; unknown keys rejected by from_dict)."""
-
-    steps: int = 3000
-    batch_size: int = 4
-    lr: float = 1e-3              # UCN: 1e-5 for 16 epochs of TOD at batch 16; from scratch in minutes needs more
-    lr_final_fraction: float = 0.1  # cosine decay from lr to lr * this over `steps`
-    weight_decay: float = 1e-5
-    seed: int = 0
-    intra_weight: float = 10.0
-    inter_weight: float = 10.0
-    alpha: float = 0.02
-    delta: float = 0.5
-    max_pixels: int = 1000
-    augment: bool = True          # depth noise, ellipse dropout, colour jitter, horizontal flip (UCN-style)
-    strided_loss: bool = True     # losses on the network's stride-2 output (small net): ~40 % faster steps
-    checkpoint_every: int = 250
-    log_every: int = 50
-    max_bad_steps: int = 25
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ConfigError(f"unknown training option(s) {sorted(unknown)}; known: {sorted(names)}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 # ------------------------------------------------------------------ data

@@ -26,6 +26,9 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from adapt.seg_config import TrainConfig
+
+    cfg = TrainConfig()
     p.add_argument("--domain", choices=("pretrain", "target"), default="pretrain")
     p.add_argument("--data", help="GraspNet-layout root to read labelled frames from (default: render on the fly)")
     p.add_argument("--split", help="split of --data (default: train for pretrain, adapt for target)")
@@ -39,12 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", help=".npz of the resized samples: loaded if present (same settings), else written")
     p.add_argument("--network", default="small", help="network configuration (small, ucn)")
     p.add_argument("--size", type=_size, default=(160, 120), help="network input size WxH")
-    p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch-size", type=int, default=4)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--steps", type=int, default=cfg.steps)
+    p.add_argument("--batch-size", type=int, default=cfg.batch_size)
+    p.add_argument("--lr", type=float, default=cfg.lr)
+    p.add_argument("--seed", type=int, default=cfg.seed, help="training seed")
     p.add_argument("--no-augment", action="store_true", help="no depth noise / dropout / colour jitter / flips")
-    p.add_argument("--checkpoint-every", type=int, default=250)
+    p.add_argument("--checkpoint-every", type=int, default=cfg.checkpoint_every)
     p.add_argument("--out", required=True, help="checkpoint (with training state, for --resume)")
     p.add_argument("--resume", action="store_true", help="continue from --out")
     p.add_argument("--export", help="also write the weights alone (small, shippable) here at the end")

@@ -28,7 +28,7 @@ import numpy as np
 
 from adapt.mvss.pose_provider import PairPose, PairPoses
 from mvss_geo.errors import ConfigError, DataError
-from mvss_geo.frame import RGBDFrame, RGBDSequence
+from mvss_geo.frame import RGBDSequence
 from mvss_geo.geometry import relative_pose
 from odometry.base import RelativePose, Trajectory
 

@@ -23,7 +23,7 @@ corrected some sizes and spoiled others (docs/sfm.md), so it is off by default.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import torch

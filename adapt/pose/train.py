@@ -7,9 +7,8 @@ order of epoch e is a permutation drawn from numpy's generator seeded by
 from __future__ import annotations
 
 import logging
-import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
