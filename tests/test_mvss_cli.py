@@ -64,8 +64,8 @@ def test_pose_source_names_come_from_the_registry(capsys):
     assert set(ALL_POSES) <= set(POSES)
     with pytest.raises(SystemExit):
         main(["adapt", "--help"])
-    text = " ".join(capsys.readouterr().out.split())
-    assert " | ".join(POSES) in text
+    text = "".join(capsys.readouterr().out.split())  # argparse wraps lines, also at hyphens
+    assert "|".join(POSES) in text
 
 
 def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
