@@ -1,5 +1,6 @@
 """CLI smoke tests of `mvss adapt`, `mvss demo`, `mvss consistency`, `mvss compare` (tiny inputs, gt poses)."""
 import json
+import math
 import subprocess
 import sys
 
@@ -7,7 +8,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from mvss_geo.cli import main  # noqa: E402
+from adapt.cli import main  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -35,15 +36,36 @@ def tiny_ckpt(tmp_path_factory):
     return str(path)
 
 
-def test_help_is_fast_and_torch_free():
-    code = ("import sys; from mvss_geo.cli import main\n"
-            "for c in ('adapt', 'compare', 'demo', 'consistency'):\n"
+#: what `--help` must not import: the libraries that take seconds to load (torch, Open3D, OpenCV, ...)
+HEAVY = ("torch", "open3d", "cv2", "matplotlib", "gtsam", "kiss_icp", "scipy")
+
+
+def test_help_of_every_subcommand_imports_no_heavy_library():
+    code = ("import sys; from adapt.cli import COMMANDS, main\n"
+            "for c in COMMANDS:\n"
             "    try: main([c, '--help'])\n"
             "    except SystemExit: pass\n"
-            "assert 'torch' not in sys.modules, 'torch imported by --help'\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+            f"heavy = [m for m in {HEAVY!r} if m in sys.modules]\n"
+            "assert not heavy, f'imported by --help: {heavy}'\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "--pose" in r.stdout and "--full" in r.stdout and "--tiny" in r.stdout
+
+
+def test_pose_source_names_come_from_the_registry(capsys):
+    from adapt.cli.adapt import POSES
+    from adapt.mvss.compare import ALL_POSES
+    from mvss_geo.command_line import pose_source_names
+    from odometry.registry import available
+
+    assert pose_source_names() == ["gt", *available()]
+    # POSES is read when the command module is imported (other tests may register more backends later)
+    assert {"gt", "posegraph", "fusion", "sfm"} <= set(POSES) <= set(pose_source_names())
+    assert set(ALL_POSES) <= set(POSES)
+    with pytest.raises(SystemExit):
+        main(["adapt", "--help"])
+    text = "".join(capsys.readouterr().out.split())  # argparse wraps lines, also at hyphens
+    assert "|".join(POSES) in text
 
 
 def test_adapt_command_on_a_graspnet_layout_scene(tmp_path, tiny_ckpt, capsys):
@@ -75,18 +97,38 @@ def test_demo_tiny(tmp_path, tiny_ckpt, capsys):
     out = capsys.readouterr().out
     assert "Overlap F" in out and "adapted" in out
     res = json.loads((tmp_path / "demo.json").read_text())
-    assert {"before", "after"} <= set(res)
+    keys = ("overlap_f", "boundary_f")
+    before, after = ([res[w][k] for k in keys] for w in ("before", "after"))
+    assert all(math.isfinite(v) and 0.0 <= v <= 100.0 for v in before + after), res
+    assert before != after, "adapting changed no score: the network was not trained"
+    row = next(line for line in out.splitlines() if line.startswith("adapted"))
+    assert f"{after[0]:.1f}" in row and f"{after[1]:.1f}" in row  # the printed numbers are the saved ones
     assert list((tmp_path / "overlays").glob("*.png"))
 
 
-def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys):
-    rc = main(["consistency", "../shared/data/tote-sample", "--frames", "0:12", "--weights", tiny_ckpt,
+def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys, shared_data):
+    rc = main(["consistency", str(shared_data / "tote-sample"), "--frames", "0:12", "--weights", tiny_ckpt,
                "--gap", "2", "--score-stride", "4", "--out", str(tmp_path / "c.json")])
-    if rc != 0:
-        pytest.skip("tote-sample not readable here")
+    assert rc == 0, capsys.readouterr().err
     res = json.loads((tmp_path / "c.json").read_text())["results"][0]
-    assert 0.0 <= res["score"] <= 1.0 or res["score"] != res["score"]  # a share, or NaN when nothing is counted
     assert res["pairs"] >= 2
+    if math.isnan(res["score"]):  # undefined only when no object was matched on any pair, and it says so
+        assert res["mean_matched_objects"] == 0 and "undefined" in capsys.readouterr().out
+    else:
+        assert 0.0 <= res["score"] <= 1.0
+
+
+def test_consistency_score_is_a_share_where_objects_are_seen(tmp_path, tiny_ckpt, capsys):
+    from mvss_geo.datasets.graspnet_writer import write_dataset
+    from mvss_geo.synth import SynthConfig
+
+    write_dataset(tmp_path / "data", SynthConfig.for_domain("target"), scenes=1, frames=8, split="adapt", size=(64, 48))
+    rc = main(["consistency", str(tmp_path / "data" / "scenes" / "scene_0000"), "--weights", tiny_ckpt,
+               "--gap", "2", "--score-stride", "2", "--out", str(tmp_path / "c.json")])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads((tmp_path / "c.json").read_text())["results"][0]
+    assert res["pairs"] >= 2 and res["mean_matched_objects"] > 0
+    assert math.isfinite(res["score"]) and 0.0 < res["score"] <= 1.0, res
 
 
 def test_compare_tiny(tmp_path, tiny_ckpt):
@@ -128,8 +170,8 @@ def test_adapt_flags_map_to_the_adapt_config():
     import argparse
 
     from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
-    from mvss_geo.cli.adapt import add_adapt_options, config_from_args
-    from mvss_geo.cli.compare import add_arguments, build_config
+    from adapt.cli.adapt import add_adapt_options, config_from_args
+    from adapt.cli.compare import add_arguments, build_config
     from mvss_geo.errors import ConfigError
 
     p = argparse.ArgumentParser()
@@ -159,7 +201,7 @@ def test_compare_row_switches():
     import argparse
 
     from adapt.mvss.compare import row_plan
-    from mvss_geo.cli.compare import add_arguments, build_config
+    from adapt.cli.compare import add_arguments, build_config
 
     c = argparse.ArgumentParser()
     add_arguments(c)
