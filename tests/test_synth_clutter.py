@@ -7,7 +7,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from mvss_geo.cli import main
+from adapt.cli import main
 from mvss_geo.datasets import open_sequence
 from mvss_geo.datasets.graspnet_writer import scene_seed
 from mvss_geo.geometry import relative_pose, reproject, warp_labels
