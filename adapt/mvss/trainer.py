@@ -41,6 +41,7 @@ import torch
 from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.clustering import mean_shift_cluster
 from adapt.losses import intra_cluster_loss
+from adapt.mvss import distributed
 from adapt.mvss.config import AdaptConfig
 from adapt.mvss.losses import dense_loss, mvss_loss
 from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs
@@ -175,6 +176,8 @@ class MVSSTrainer:
         self.labels_round = -1
         self.step_index = 0
         self.result = AdaptResult()
+        self.ddp: Optional[distributed.DataParallel] = None  # set by distributed.prepare in a data-parallel run
+        self.forward_net = self.network                        # the training forward pass (DDP's when data-parallel)
 
     # ------------------------------------------------------------ preparation
     def _seed(self, *extra: int) -> int:
@@ -216,9 +219,10 @@ class MVSSTrainer:
         else:
             with _Timer(self.result.seconds)("pseudo_labels"):
                 net = self.teacher if (round_index == 0 and self.teacher is not None) else self.network
-                self.cached_labels = pl.compute_labels(cfg, self.views, net, self.segmenter.clustering, self.poses,
-                                                       sequences)
-            if path is not None:
+                self.cached_labels = distributed.compute_labels(
+                    lambda views: pl.compute_labels(cfg, views, net, self.segmenter.clustering, self.poses, sequences),
+                    self.views)
+            if path is not None and distributed.is_writer():
                 pl.save_labels(path, self.cached_labels)
         self.labels_round = round_index
 
@@ -247,6 +251,8 @@ class MVSSTrainer:
                 valid_pairs.append((p, pp, prec))
             rec["pairs"].append(prec)
         terms: list[dict] = []
+        emb = None
+        pair_losses = self._losses if self.ddp is None else self.ddp.deferred(self._losses)
         if valid_pairs:
             keys = sorted({(p.sequence, i) for p, _, _ in valid_pairs for i in (p.r, p.t)})
             slot = {k: j for j, k in enumerate(keys)}
@@ -255,9 +261,9 @@ class MVSSTrainer:
                 xyz = torch.stack([self.views[k].xyz for k in keys])
                 self.network.train()
                 if pl.is_cached(cfg):   # losses at the network's last internal resolution (labels subsampled)
-                    emb, stride = self.network.forward_strided(rgb, xyz)
+                    emb, stride = self.forward_net.forward_strided(rgb, xyz)
                 else:                   # the student's own clusters need the full-size embeddings
-                    emb, stride = self.network(rgb, xyz), 1
+                    emb, stride = self.forward_net(rgb, xyz), 1
             with timer("pseudo_labels"):
                 labels = self._step_labels(keys, emb)
             for p, pp, prec in valid_pairs:
@@ -279,11 +285,15 @@ class MVSSTrainer:
                         bg_scale = min(1.0, share / cfg.background_intra_full_share)
                         prec["plane_share"] = round(float(share), 4)
                     pair_emb = emb[[slot[kr], slot[kt]]]
-                    terms.append(self._losses(pair_emb, assoc.labels_r[::stride, ::stride],
-                                              assoc.labels_t[::stride, ::stride], bg_scale, len(terms)))
+                    terms.append(pair_losses(pair_emb, assoc.labels_r[::stride, ::stride],
+                                            assoc.labels_t[::stride, ::stride], bg_scale, len(terms)))
                 self.result.trained += 1
                 self.result.matched_total += assoc.n_matched
+        if self.ddp is not None:  # the single-process pair seeds, then the mean over every rank's pairs
+            terms = self.ddp.resolve(terms, timer)
         total, losses = self._combine(terms, pose_losses)
+        if self.ddp is not None:
+            total = self.ddp.global_mean(total, emb, self, pairs)
         if self.replay is not None and total is not None:
             with timer("losses"):
                 replay = self.replay.loss(self.network, self.step_index, cfg.replay_images)
@@ -360,8 +370,8 @@ class MVSSTrainer:
         """The weighted loss terms of one associated pair; emb is 2xCxHxW (reference, target), the labels
         are the association's at the same resolution."""
         cfg = self.config
-        lab_r = torch.from_numpy(np.ascontiguousarray(labels_r)).long()
-        lab_t = torch.from_numpy(np.ascontiguousarray(labels_t)).long()
+        lab_r = torch.from_numpy(np.ascontiguousarray(labels_r)).long().to(emb.device)
+        lab_t = torch.from_numpy(np.ascontiguousarray(labels_t)).long().to(emb.device)
         gen = torch.Generator().manual_seed(self._seed(7, pair_index))
         terms: dict[str, tuple[float, torch.Tensor]] = {}
         if cfg.w_intra > 0:
@@ -437,6 +447,7 @@ def adapt(
     stop_after: Optional[int] = None,
     meta: Optional[dict] = None,
     trajectory_dir: Optional[Path] = None,
+    device: str = "cpu",
 ) -> AdaptResult:
     """Adapt `segmenter` (its network is trained in place) on `sequences` without labels.
 
@@ -447,6 +458,8 @@ def adapt(
         resume: continue from out_dir/checkpoint.pt when it exists (same options required).
         stop_after: stop after this many steps of this call (interruption tests, learning curves).
         trajectory_dir: where tracked trajectories are cached (default: out_dir).
+        device: where the network trains ("cpu", "cuda"). Under torchrun (WORLD_SIZE > 1, after
+            `adapt.mvss.distributed.init_from_env`) the run is data-parallel: see that module.
     Raises:
         NothingTrainedError: no pair was trained (every pose invalid, no matched object, no depth).
     """
@@ -465,29 +478,39 @@ def adapt(
         ckpt = read_checkpoint(ckpt_path)
         if ckpt.get("training"):
             check_resumable(ckpt["training"], config, ckpt_path)
+    dp = distributed.current()
+    if dp is not None:
+        device = str(dp.device)
+    segmenter.network.to(device)
     trainer = MVSSTrainer(segmenter, config)
     t_start = time.perf_counter()
+    writer = distributed.is_writer()
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out_dir / "config.json", config.to_dict())
+        if writer:
+            atomic_write_json(out_dir / "config.json", config.to_dict())
         if ckpt is not None and ckpt.get("training"):
             segmenter.network.load_state_dict(ckpt["state_dict"])
             trainer.load_training_state(ckpt["training"])
+            distributed.after_resume(trainer)
             log.info("resuming %s at step %d of %d", ckpt_path, trainer.step_index, len(plan))
-        _truncate_log(log_path, trainer.step_index)
+        if writer:
+            _truncate_log(log_path, trainer.step_index)
     wall_before = trainer.result.wall_seconds
-    trainer.prepare(sequences, plan, trajectory_dir or out_dir, progress)
+    distributed.prepare(trainer, sequences, plan, trajectory_dir or out_dir, progress)
     _check_pairs_have_poses(trainer, plan, sequences)
 
     def save(done: bool) -> None:
         if ckpt_path is None:
             return
         trainer.result.wall_seconds = wall_before + time.perf_counter() - t_start
-        save_checkpoint(ckpt_path, segmenter.network, segmenter.size, segmenter.clustering,
-                        training=trainer.training_state(done), meta={**(meta or {}), "kind": "mvss-adapted"})
+        training = distributed.training_state(trainer, done)
+        if writer:
+            save_checkpoint(ckpt_path, segmenter.network, segmenter.size, segmenter.clustering,
+                            training=training, meta={**(meta or {}), "kind": "mvss-adapted"})
 
     bar = None
-    if progress:
+    if progress and writer:
         from tqdm import tqdm
 
         bar = tqdm(total=len(plan), initial=trainer.step_index, desc="adapt", unit="step")
@@ -497,9 +520,9 @@ def adapt(
             break
         k = trainer.step_index
         trainer.refresh_labels(sequences, trainer.round_of(k, len(plan)), out_dir)
-        rec = trainer.train_step(plan.step(k), sequences, len(plan))
+        rec = distributed.merge_record(trainer.train_step(distributed.step_pairs(plan.step(k)), sequences, len(plan)))
         done_here += 1
-        if log_path is not None:
+        if log_path is not None and writer:
             with open(log_path, "a", encoding="utf-8") as fh:
                 fh.write(json.dumps(rec) + "\n")
         if bar is not None:
@@ -513,13 +536,13 @@ def adapt(
         bar.close()
     finished = trainer.step_index >= len(plan)
     save(finished)
-    res = trainer.result
+    res = distributed.merged_result(trainer.result)
     res.wall_seconds = wall_before + time.perf_counter() - t_start
     res.peak_rss_mb = peak_rss_mb()
     res.out_dir = out_dir
     res.trajectories = dict(trainer.poses.trajectories)
     res.poses = trainer.poses
-    if out_dir is not None:
+    if out_dir is not None and writer:
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": finished,
                                                      "steps_scheduled": len(plan)})
     if finished and res.trained == 0:

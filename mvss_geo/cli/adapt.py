@@ -99,6 +99,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="clear OUT first when it holds a run of other sequences, weights, frames or options")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--device", default="cpu", help="where the network trains: cpu or cuda (cuda:N). Data-parallel over "
+                   "N processes: `torchrun --nproc-per-node N -m mvss_geo.cli adapt ...` (gloo on cpu, nccl on "
+                   "cuda; docs/scale-out.md)")
     add_adapt_options(p)
 
 
@@ -124,20 +127,35 @@ def open_sequences(paths, frames: str | None, intrinsics: str | None = None):
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
+
     import torch
 
     from adapt.checkpoint import load_segmenter
+    from adapt.mvss import distributed
     from adapt.mvss.trainer import adapt
+    from mvss_geo.errors import ConfigError
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    seqs = open_sequences(args.sequences, args.frames, args.intrinsics)
-    cfg = config_from_args(args, checkpoint_every=args.checkpoint_every)
-    manifest = claim_run_dir(args, seqs, cfg)
-    with manifest:
-        seg = load_segmenter(args.weights)
-        res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume, progress=not args.no_progress,
-                    meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs], "weights": args.weights})
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"--device {args.device}: no CUDA device available")
+    distributed.init_from_env(args.device)   # a process group only under torchrun (WORLD_SIZE > 1)
+    writer = distributed.is_writer()
+    try:
+        seqs = open_sequences(args.sequences, args.frames, args.intrinsics)
+        cfg = config_from_args(args, checkpoint_every=args.checkpoint_every)
+        manifest = distributed.on_writer(lambda: claim_run_dir(args, seqs, cfg)) or contextlib.nullcontext()
+        with manifest:
+            seg = load_segmenter(args.weights)
+            res = adapt(seqs, seg, cfg, out_dir=args.out, resume=not args.no_resume,
+                        progress=not args.no_progress, device=args.device,
+                        meta={"command": "mvss adapt", "sequences": [str(s.path) for s in seqs],
+                              "weights": args.weights})
+    finally:
+        distributed.shutdown()
+    if not writer:
+        return 0
     d = res.as_dict()
     print(f"steps {d['steps']} over {d['pairs']} pairs: trained {d['trained']}, skipped (pose check) {d['skipped_pose']}, "
           f"no match {d['skipped_no_match']}, mean matched objects {d['mean_matched']:.2f}")

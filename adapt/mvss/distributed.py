@@ -1,0 +1,377 @@
+"""Data-parallel MVSS adaptation over several processes (torch.distributed + DistributedDataParallel).
+
+A run started by `torchrun` (WORLD_SIZE, RANK, LOCAL_RANK and the env:// rendezvous variables in the
+environment) joins the process group with `init_from_env`: backend "nccl" when the device is CUDA,
+"gloo" otherwise. A single process (no WORLD_SIZE, or 1) creates no process group, and every helper
+here then leaves the trainer's single-process path untouched.
+
+How a data-parallel run divides the work:
+- preparation: each rank tracks, and builds the views of, its share of the sequences (balanced by
+  frame count); the views and trajectories are then all-gathered so that every rank holds all of
+  them. The cached pseudo-labels are computed the same way, per sequence, and gathered.
+- training: every rank walks the same schedule (`PairSchedule.step(k)`, whose `pairs_per_step` is
+  the global batch) and takes a contiguous, balanced block of each step's pairs. Each loss term is
+  seeded with the pair's index among the step's trained pairs in the single-process order, and the
+  per-rank loss is scaled by world_size x local trained pairs / global trained pairs, so that the
+  gradient DDP averages equals the single-process mean over the global batch.
+- output: rank 0 alone writes the checkpoint, run log, cached pseudo-labels and summary (atomic
+  writers); the run log holds the whole step (every rank's pairs, in schedule order); counters in
+  the checkpoint and summary are sums over the ranks. Trajectory caches are written by the rank
+  that tracked the sequence (one writer per file).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Optional
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from mvss_geo.errors import ConfigError, DataError, MvssError
+
+log = logging.getLogger(__name__)
+
+#: additive AdaptResult counters (summed over the ranks; the others are taken from rank 0 or combined)
+ADDITIVE = ("pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total", "objects_early_sum",
+            "objects_early_n")
+
+_CURRENT: Optional["DataParallel"] = None
+
+
+@dataclass
+class DataParallel:
+    """This process's place in the process group."""
+
+    rank: int
+    world_size: int
+    local_rank: int
+    device: torch.device
+    backend: str
+
+    def __post_init__(self) -> None:
+        self.ddp: Optional[torch.nn.Module] = None
+        self.sequences: set[int] = set()
+        self._counts: list[int] = []
+
+    # ---------------------------------------------------------------- helpers
+    def all_gather(self, obj: Any) -> list:
+        out: list = [None] * self.world_size
+        dist.all_gather_object(out, obj)
+        return out
+
+    def gather_or_raise(self, fn: Callable[[], Any]) -> list:
+        """Run fn on every rank and gather its results; an error on any rank is raised on every rank
+        (so that no rank waits forever in the next collective)."""
+        try:
+            res, err = fn(), None
+        except MvssError as exc:
+            res, err = None, exc
+        parts = self.all_gather((res, err))
+        for r, (_, e) in enumerate(parts):
+            if e is not None:
+                if r != self.rank:
+                    log.error("rank %d failed: %s", r, e)
+                raise e
+        return [p for p, _ in parts]
+
+    def block(self, n: int) -> slice:
+        """This rank's contiguous share of n items (sizes differ by at most one, lower ranks first)."""
+        base, extra = divmod(n, self.world_size)
+        start = self.rank * base + min(self.rank, extra)
+        return slice(start, start + base + (1 if self.rank < extra else 0))
+
+    # ------------------------------------------------------------ training
+    def wrap(self, network: torch.nn.Module) -> None:
+        """DistributedDataParallel over the network (both forward kinds of the trainer go through it)."""
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        self.ddp = DistributedDataParallel(_Forward(network), device_ids=ids)
+
+    def forward_strided(self, rgb: torch.Tensor, xyz: torch.Tensor) -> tuple[torch.Tensor, int]:
+        emb, stride = self.ddp(rgb, xyz, True)
+        return emb, int(stride)
+
+    def __call__(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        return self.ddp(rgb, xyz, False)[0]
+
+    def deferred(self, losses: Callable) -> Callable:
+        """`trainer._losses` with its arguments kept until the pair's global index is known (`resolve`)."""
+        def defer(*args):
+            return (losses, args[:-1])
+
+        return defer
+
+    def resolve(self, terms: list, timer) -> list[dict]:
+        """Evaluate the deferred loss terms with their single-process pair index: this rank's block of
+        the step comes after the trained pairs of the lower ranks."""
+        self._counts = [int(c) for c in self.all_gather(len(terms))]
+        offset = sum(self._counts[:self.rank])
+        with timer("losses"):
+            return [fn(*args, offset + j) for j, (fn, args) in enumerate(terms)]
+
+    def global_mean(self, total: Optional[torch.Tensor], emb: Optional[torch.Tensor], trainer,
+                    pairs: list) -> Optional[torch.Tensor]:
+        """This rank's loss such that DDP's average of the gradients is the gradient of the mean over every
+        rank's trained pairs. A rank without a trained pair contributes a zero loss through the network
+        (DDP needs every rank in every backward pass); no rank steps when no pair was trained anywhere."""
+        n, n_all = self._counts[self.rank], sum(self._counts)
+        if n_all == 0:
+            return None
+        if n == 0:
+            if emb is None:   # no valid pose in this rank's block: one forward of its first view
+                v = trainer.views[(pairs[0].sequence, pairs[0].r)]
+                emb = self.forward_strided(v.rgb[None], v.xyz[None])[0]
+            return 0.0 * emb.sum()
+        return total * (self.world_size * n / n_all)
+
+
+class _Forward(torch.nn.Module):
+    """The network's full-size or strided forward pass behind one `forward` (what DDP wraps)."""
+
+    def __init__(self, network: torch.nn.Module) -> None:
+        super().__init__()
+        self.network = network
+
+    def forward(self, rgb: torch.Tensor, xyz: torch.Tensor, strided: bool):
+        if strided:
+            return self.network.forward_strided(rgb, xyz)
+        return self.network(rgb, xyz), 1
+
+
+# -------------------------------------------------------------- process group
+def launched_world() -> tuple[int, int, int]:
+    """(rank, world size, local rank) of a process started by torchrun; (0, 1, 0) otherwise."""
+    env = os.environ
+    try:
+        world = int(env.get("WORLD_SIZE", "1"))
+        rank, local = int(env.get("RANK", "0")), int(env.get("LOCAL_RANK", env.get("RANK", "0")))
+    except ValueError as exc:
+        raise ConfigError(f"distributed launch: WORLD_SIZE/RANK/LOCAL_RANK must be integers: {exc}") from None
+    if world < 1 or not 0 <= rank < world:
+        raise ConfigError(f"distributed launch: RANK {rank} outside WORLD_SIZE {world}")
+    return rank, world, local
+
+
+def init_from_env(device: str = "cpu") -> Optional[DataParallel]:
+    """Join torchrun's process group (env:// rendezvous) when launched with WORLD_SIZE > 1.
+
+    Returns None for a single process (no process group is created). Backend: nccl for CUDA, gloo otherwise.
+    """
+    global _CURRENT
+    rank, world, local = launched_world()
+    if world == 1:
+        return None
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("--device cuda: no CUDA device available")
+        dev = torch.device("cuda", local % torch.cuda.device_count())
+        torch.cuda.set_device(dev)
+    backend = "nccl" if dev.type == "cuda" else "gloo"
+    if not dist.is_initialized():
+        dist.init_process_group(backend, init_method="env://", rank=rank, world_size=world)
+    _CURRENT = DataParallel(rank, world, local, dev, backend)
+    log.info("data-parallel rank %d of %d (%s, %s)", rank, world, backend, dev)
+    return _CURRENT
+
+
+def shutdown() -> None:
+    """Leave the process group (end of a data-parallel run)."""
+    global _CURRENT
+    if _CURRENT is not None and dist.is_initialized():
+        dist.destroy_process_group()
+    _CURRENT = None
+
+
+def current() -> Optional[DataParallel]:
+    """The process group of this run, or None for a single process."""
+    return _CURRENT
+
+
+def is_writer() -> bool:
+    """Whether this process writes the run's files (rank 0, or the only process)."""
+    return _CURRENT is None or _CURRENT.rank == 0
+
+
+def barrier() -> None:
+    if _CURRENT is not None:
+        dist.barrier()
+
+
+# ------------------------------------------------------------- trainer hooks
+def check_supported(config, world_size: int) -> None:
+    """Options a data-parallel run does not support (their parameters or losses are outside DDP)."""
+    if config.pairs_per_step < world_size:
+        raise ConfigError(f"data-parallel adapt: pairs_per_step ({config.pairs_per_step}, the global batch) must be "
+                          f">= the number of processes ({world_size})")
+    if config.pose == "sfm":
+        raise ConfigError("data-parallel adapt: --pose sfm (a pose network trained jointly) runs in one process only")
+    if config.replay_images > 0:
+        raise ConfigError("data-parallel adapt: replay_images > 0 runs in one process only")
+
+
+def assign_sequences(lengths: dict[int, int], world_size: int) -> list[set[int]]:
+    """Sequences per rank, longest first to the least loaded rank (tracking time grows with the frames)."""
+    load, share = [0] * world_size, [set() for _ in range(world_size)]
+    for s in sorted(lengths, key=lambda s: (-lengths[s], s)):
+        r = int(np.argmin(load))
+        share[r].add(s)
+        load[r] += lengths[s]
+    return share
+
+
+def prepare(trainer, sequences, plan, cache_dir, progress: bool) -> None:
+    """`trainer.prepare` of every sequence; data-parallel: of this rank's share, then gathered."""
+    dp = _CURRENT
+    if dp is None:
+        trainer.prepare(sequences, plan, cache_dir, progress)
+        _to_device(trainer)
+        return
+    from adapt.mvss.pairs import PairSchedule
+
+    check_supported(trainer.config, dp.world_size)
+    used = sorted({p.sequence for p in plan.pairs})
+    dp.sequences = assign_sequences({s: len(sequences[s]) for s in used}, dp.world_size)[dp.rank]
+    mine = PairSchedule([p for p in plan.pairs if p.sequence in dp.sequences], "paper", 1)
+    t0 = time.perf_counter()
+
+    def work():
+        trainer.prepare(sequences, mine, cache_dir, progress and dp.rank == 0)
+        return ({k: v for k, v in trainer.views.items() if k[0] in dp.sequences},
+                {s: t for s, t in trainer.poses.trajectories.items() if s in dp.sequences})
+
+    for views, trajectories in dp.gather_or_raise(work):
+        trainer.views.update(views)
+        trainer.poses.trajectories.update(trajectories)
+    log.info("rank %d: prepared sequences %s, gathered %d views in %.1f s", dp.rank, sorted(dp.sequences),
+             len(trainer.views), time.perf_counter() - t0)
+    _to_device(trainer)
+    dp.wrap(trainer.network)
+    trainer.ddp = trainer.forward_net = dp
+
+
+def _to_device(trainer) -> None:
+    """Move the views' tensors to the network's device (nothing to do on the CPU)."""
+    device = next(trainer.network.parameters()).device
+    if device.type == "cpu":
+        return
+    for v in trainer.views.values():
+        v.rgb, v.xyz, v.valid = v.rgb.to(device), v.xyz.to(device), v.valid.to(device)
+
+
+def compute_labels(fn: Callable[[dict], dict], views: dict) -> dict:
+    """fn(views) -> labels; data-parallel: each rank labels the views of its sequences, then all are gathered.
+    Labels depend only on their own sequence (and the network, the same on every rank)."""
+    dp = _CURRENT
+    if dp is None:
+        return fn(views)
+    mine = {k: v for k, v in views.items() if k[0] in dp.sequences}
+
+    def work():
+        try:
+            return fn(mine) if mine else {}, None
+        except DataError as exc:   # "no object in any frame" is judged over every rank's sequences
+            return {}, exc
+
+    out: dict = {}
+    errors = []
+    for labels, err in dp.gather_or_raise(work):
+        out.update(labels)
+        if err is not None:
+            errors.append(err)
+    if errors and not any((lab > 0).any() for lab in out.values()):
+        raise errors[0]
+    return out
+
+
+def step_pairs(pairs: list) -> list:
+    """This rank's block of a step's pairs (all of them in one process)."""
+    return pairs if _CURRENT is None else pairs[_CURRENT.block(len(pairs))]
+
+
+def merge_record(rec: dict) -> dict:
+    """The log record of the whole step: every rank's pairs in schedule order, losses averaged over the
+    trained pairs, the total as one process computes it."""
+    dp = _CURRENT
+    if dp is None:
+        return rec
+    recs = dp.all_gather(rec)
+    out = dict(recs[0])
+    out["pairs"] = [p for r in recs for p in r["pairs"]]
+    counts = [sum(1 for p in r["pairs"] if "skipped" not in p and "matched" in p) for r in recs]
+    losses: dict = {}
+    for name in {n for r in recs for n in r["losses"]}:
+        w = [(c, r["losses"][name]) for c, r in zip(counts, recs) if name in r["losses"] and c > 0]
+        if w:
+            losses[name] = float(sum(c * v for c, v in w) / sum(c for c, _ in w))
+    out["losses"] = {k: losses[k] for k in sorted(losses, key=list(recs[0]["losses"]).index)} \
+        if set(losses) <= set(recs[0]["losses"]) else losses
+    totals = [r["total"] for r in recs]
+    out["total"] = None if all(t is None for t in totals) else sum(t or 0.0 for t in totals) / dp.world_size
+    out["seconds"] = {k: max(r["seconds"].get(k, 0.0) for r in recs) for k in {k for r in recs for k in r["seconds"]}}
+    return out
+
+
+def merged_counters(result) -> dict:
+    """The run's counters over every rank (additive ones summed; the collapse watch combined)."""
+    from adapt.mvss.trainer import AdaptResult
+
+    mine = {k: getattr(result, k) for k in AdaptResult._COUNTERS}
+    dp = _CURRENT
+    if dp is None:
+        return mine
+    parts = dp.all_gather(mine)
+    out = dict(parts[0])
+    for k in ADDITIVE:
+        out[k] = type(parts[0][k])(sum(p[k] for p in parts))
+    out["collapse_warned"] = any(p["collapse_warned"] for p in parts)
+    n = [p["objects_early_n"] for p in parts]
+    out["objects_recent"] = float(sum(p["objects_recent"] * w for p, w in zip(parts, n)) / sum(n)) if sum(n) else 0.0
+    return out
+
+
+def training_state(trainer, done: bool) -> dict:
+    """`trainer.training_state` with the counters of every rank."""
+    state = trainer.training_state(done)
+    if _CURRENT is not None:
+        state["counters"] = {**merged_counters(trainer.result), "seconds": state["counters"]["seconds"]}
+    return state
+
+
+def merged_result(result):
+    """The run's AdaptResult over every rank (the same object in one process)."""
+    if _CURRENT is None:
+        return result
+    for k, v in merged_counters(result).items():
+        setattr(result, k, v)
+    return result
+
+
+def after_resume(trainer) -> None:
+    """A resumed checkpoint holds every rank's counters: rank 0 keeps them, the others count from zero."""
+    if _CURRENT is not None and _CURRENT.rank != 0:
+        for k in ADDITIVE:
+            setattr(trainer.result, k, type(getattr(trainer.result, k))(0))
+
+
+def on_writer(fn: Callable[[], Any]) -> Any:
+    """fn() on rank 0 only (the only process: just fn()); its error is raised on every rank, and no rank
+    goes on before rank 0 is done (e.g. claiming the output folder)."""
+    dp = _CURRENT
+    if dp is None:
+        return fn()
+    res, err = None, None
+    if dp.rank == 0:
+        try:
+            res = fn()
+        except MvssError as exc:
+            err = exc
+    errors = dp.all_gather(err)
+    if errors[0] is not None:
+        raise errors[0]
+    return res

@@ -1,0 +1,194 @@
+"""Data-parallel adaptation: 2 local CPU processes (gloo, env:// rendezvous) on two tiny rendered scenes
+train the weights one process trains with the same global batch and seed, also when a rank is killed
+and both restart from the checkpoint."""
+import copy
+import json
+import os
+import pickle
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from adapt.checkpoint import read_checkpoint  # noqa: E402
+from adapt.mvss.config import AdaptConfig  # noqa: E402
+from adapt.mvss.distributed import DataParallel, assign_sequences  # noqa: E402
+from adapt.mvss.trainer import adapt, read_log  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = (64, 48)
+#: 2 scenes x 7 pairs, a global batch of 4 (2 per rank), cached pseudo-labels of a frozen teacher
+CONFIG = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=4,
+              warmup_steps=2, steps=4, checkpoint_every=2, seed=3)
+TIMEOUT_S = 240
+
+WORKER = r"""
+import os, sys, torch
+sys.path.insert(0, {tests!r})
+import test_mvss_distributed as t
+t.worker({out!r}, {state!r}, {scenes!r}, {die_at!r})
+"""
+
+
+def _scenes():
+    from mvss_geo.synth import SynthConfig, render_sequence
+
+    return [render_sequence(SynthConfig.for_domain("target"), seed=s, frames=10, size=SIZE) for s in (1, 2)]
+
+
+def _segmenter(state):
+    from adapt.networks import build_network
+    from adapt.segmenter import Segmenter
+
+    net = build_network("small", widths=(8, 16, 16, 16))
+    net.load_state_dict(copy.deepcopy(state))
+    return Segmenter(net, size=SIZE, max_shift_pixels=1000, num_seeds=30)
+
+
+def worker(out: str, state_path: str, scenes_path: str, die_at: int) -> None:
+    """One rank (run in a subprocess with WORLD_SIZE/RANK/MASTER_* set): adapt both scenes into `out`;
+    rank 1 dies (os._exit, as if killed) when it reaches step `die_at` (-1: never)."""
+    from adapt.mvss import distributed
+    from adapt.mvss.trainer import MVSSTrainer
+
+    torch.set_num_threads(1)
+    dp = distributed.init_from_env("cpu")
+    if die_at >= 0 and dp.rank == 1:
+        step = MVSSTrainer.train_step
+
+        def dying(self, *a, **kw):
+            if self.step_index == die_at:
+                os._exit(9)
+            return step(self, *a, **kw)
+
+        MVSSTrainer.train_step = dying
+    try:
+        scenes = pickle.loads(Path(scenes_path).read_bytes())
+        adapt(scenes, _segmenter(torch.load(state_path)), AdaptConfig(**CONFIG), out_dir=Path(out))
+    finally:
+        distributed.shutdown()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _launch(out: Path, state_path: Path, die_at: int = -1) -> list[int]:
+    scenes_path = state_path.parent / "scenes.pkl"
+    """Start 2 ranks as torchrun would (env:// on localhost); return their exit codes. When a rank dies,
+    the other is stopped as torchrun stops the remaining workers."""
+    env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(_free_port()), "WORLD_SIZE": "2",
+           "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    code = WORKER.format(tests=str(ROOT / "tests"), out=str(out), state=str(state_path), scenes=str(scenes_path),
+                         die_at=die_at)
+    procs = [subprocess.Popen([sys.executable, "-c", code], env={**env, "RANK": str(r), "LOCAL_RANK": str(r)},
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for r in range(2)]
+    deadline = time.monotonic() + TIMEOUT_S
+    try:
+        while any(p.poll() is None for p in procs):
+            if time.monotonic() > deadline:
+                raise AssertionError("data-parallel run did not finish in time")
+            if any(p.poll() not in (None, 0) for p in procs):   # a rank failed: stop the others
+                time.sleep(2.0)
+                for p in procs:
+                    if p.poll() is None:
+                        p.send_signal(signal.SIGKILL)
+            time.sleep(0.2)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    codes = [p.wait() for p in procs]
+    if die_at < 0 and any(codes):
+        logs = "\n".join(p.stdout.read().decode(errors="replace")[-3000:] for p in procs)
+        raise AssertionError(f"ranks exited with {codes}:\n{logs}")
+    return codes
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    from adapt.losses import ucn_losses
+    from adapt.networks import build_network
+    from adapt.preprocess import frames_to_batch
+
+    scene = _scenes()[0]
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 16))
+    batch = frames_to_batch(scene.frames[::3], SIZE)
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(15):
+        intra, inter = ucn_losses(net(batch["rgb"], batch["xyz"]), batch["labels"], max_pixels=200, generator=gen)
+        opt.zero_grad()
+        (intra + inter).backward()
+        opt.step()
+    path = tmp_path_factory.mktemp("pretrained") / "state.pt"
+    torch.save(net.state_dict(), path)
+    (path.parent / "scenes.pkl").write_bytes(pickle.dumps(_scenes()))
+    return path
+
+
+def _weights(path: Path) -> dict:
+    return read_checkpoint(path / "checkpoint.pt")["state_dict"]
+
+
+def _strip(recs):
+    return [{k: v for k, v in r.items() if k not in ("seconds", "losses", "total")} for r in recs]
+
+
+def test_two_processes_train_the_single_process_weights_and_resume_after_a_killed_rank(pretrained, tmp_path):
+    one = tmp_path / "one"
+    res = adapt(_scenes(), _segmenter(torch.load(pretrained)), AdaptConfig(**CONFIG), out_dir=one)
+    assert res.trained >= 4
+    # rank 1 is killed in step 3 (after the checkpoint of step 2); both ranks restart from the checkpoint
+    two = tmp_path / "two"
+    codes = _launch(two, pretrained, die_at=3)
+    assert codes[1] == 9
+    assert read_checkpoint(two / "checkpoint.pt")["training"]["step"] == 2
+    _launch(two, pretrained)
+    w1, w2 = _weights(one), _weights(two)
+    start = torch.load(pretrained)
+    assert any(not torch.equal(w1[k], start[k]) for k in w1)                       # it trained
+    for k in w1:
+        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
+    # rank 0 wrote the whole step: every pair of the global batch, in schedule order, and the same losses
+    r1, r2 = read_log(one / "log.jsonl"), read_log(two / "log.jsonl")
+    assert _strip(r1) == _strip(r2) and all(len(r["pairs"]) == 4 for r in r2)
+    for a, b in zip(r1, r2):
+        assert (a["total"] is None) == (b["total"] is None)
+        if a["total"] is not None:
+            assert b["total"] == pytest.approx(a["total"], rel=1e-4)
+            assert b["losses"] == pytest.approx(a["losses"], rel=1e-4)
+    s1, s2 = (json.loads((d / "summary.json").read_text()) for d in (one, two))
+    for key in ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total"):
+        assert s1[key] == s2[key], key
+
+
+def test_work_split_is_balanced():
+    assert assign_sequences({0: 100, 1: 10, 2: 90, 3: 20}, 2) == [{0, 1}, {2, 3}]
+    assert assign_sequences({0: 5}, 2) == [{0}, set()]
+    blocks = [DataParallel(r, 3, r, torch.device("cpu"), "gloo").block(7) for r in range(3)]
+    assert [(b.start, b.stop) for b in blocks] == [(0, 3), (3, 5), (5, 7)]
+
+
+def test_single_process_makes_no_process_group(monkeypatch):
+    from adapt.mvss import distributed
+    from mvss_geo.errors import ConfigError
+
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert distributed.init_from_env() is None and distributed.is_writer()
+    assert not torch.distributed.is_initialized()
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "2")
+    with pytest.raises(ConfigError, match="RANK 2 outside WORLD_SIZE 2"):
+        distributed.init_from_env()
+    with pytest.raises(ConfigError, match="pairs_per_step"):
+        distributed.check_supported(AdaptConfig(pairs_per_step=1), 2)
