@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -23,8 +24,8 @@ from adapt.mvss.trainer import adapt, read_log  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 48)
-#: 2 scenes x 7 pairs, a global batch of 4 (2 per rank), cached pseudo-labels of a frozen teacher
-CONFIG = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=4,
+#: 2 scenes x 7 pairs, a global batch of 3 (2 + 1 per rank), cached pseudo-labels of a frozen teacher
+CONFIG = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=3,
               warmup_steps=2, steps=4, checkpoint_every=2, seed=3)
 TIMEOUT_S = 240
 
@@ -39,7 +40,10 @@ t.worker({out!r}, {state!r}, {scenes!r}, {die_at!r})
 def _scenes():
     from mvss_geo.synth import SynthConfig, render_sequence
 
-    return [render_sequence(SynthConfig.for_domain("target"), seed=s, frames=10, size=SIZE) for s in (1, 2)]
+    scenes = [render_sequence(SynthConfig.for_domain("target"), seed=s, frames=10, size=SIZE) for s in (1, 2)]
+    for i in (4, 5):   # 4 of its pairs have no pose: uneven loads, and a step where rank 1 trains nothing
+        scenes[1].frames[i].T_world_cam = np.full((4, 4), np.nan)
+    return scenes
 
 
 def _segmenter(state):
@@ -161,7 +165,10 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
         assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
     # rank 0 wrote the whole step: every pair of the global batch, in schedule order, and the same losses
     r1, r2 = read_log(one / "log.jsonl"), read_log(two / "log.jsonl")
-    assert _strip(r1) == _strip(r2) and all(len(r["pairs"]) == 4 for r in r2)
+    assert _strip(r1) == _strip(r2) and all(len(r["pairs"]) == 3 for r in r2)
+    trained = [[int("skipped" not in p) for p in r["pairs"]] for r in r2]
+    assert any(sum(t[:2]) != 2 * t[2] for t in trained)        # some step's ranks train unequal pair counts
+    assert any(t[2] == 0 and sum(t[:2]) > 0 for t in trained)  # and rank 1 trains none while rank 0 does
     for a, b in zip(r1, r2):
         assert (a["total"] is None) == (b["total"] is None)
         if a["total"] is not None:

@@ -99,12 +99,24 @@ class DataParallel:
     def __call__(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
         return self.ddp(rgb, xyz, False)[0]
 
-    def deferred(self, losses: Callable) -> Callable:
-        """`trainer._losses` with its arguments kept until the pair's global index is known (`resolve`)."""
+    def start_step(self, trainer, valid_pairs: list, pairs: list) -> tuple[Callable, Optional[torch.Tensor]]:
+        """(`trainer._losses` deferred until the pairs' global indices are known (`resolve`), the embeddings
+        of a forward pass of this rank's first view when it has no valid pair: every rank runs DDP's forward
+        at the same point of every step, as DDP's forward may hold a collective)."""
         def defer(*args):
-            return (losses, args[:-1])
+            return (trainer._losses, args[:-1])
 
-        return defer
+        emb = None
+        if not valid_pairs:
+            from adapt.mvss import pseudo_labels as pl
+
+            v = trainer.views[(pairs[0].sequence, pairs[0].r)]
+            trainer.network.train()
+            if pl.is_cached(trainer.config):
+                emb = self.forward_strided(v.rgb[None], v.xyz[None])[0]
+            else:
+                emb = self(v.rgb[None], v.xyz[None])
+        return defer, emb
 
     def resolve(self, terms: list, timer) -> list[dict]:
         """Evaluate the deferred loss terms with their single-process pair index: this rank's block of
@@ -114,18 +126,17 @@ class DataParallel:
         with timer("losses"):
             return [fn(*args, offset + j) for j, (fn, args) in enumerate(terms)]
 
-    def global_mean(self, total: Optional[torch.Tensor], emb: Optional[torch.Tensor], trainer,
-                    pairs: list) -> Optional[torch.Tensor]:
+    def global_mean(self, total: Optional[torch.Tensor], emb: torch.Tensor, trainer) -> Optional[torch.Tensor]:
         """This rank's loss such that DDP's average of the gradients is the gradient of the mean over every
         rank's trained pairs. A rank without a trained pair contributes a zero loss through the network
-        (DDP needs every rank in every backward pass); no rank steps when no pair was trained anywhere."""
+        (DDP needs every rank in every backward pass); no rank steps when no pair was trained anywhere.
+        emb: this step's embeddings on this rank (every rank has run the forward pass, see `start_step`)."""
         n, n_all = self._counts[self.rank], sum(self._counts)
-        if n_all == 0:
+        if n_all == 0:   # as one process: no optimiser step (DDP still gets its backward pass)
+            (0.0 * emb.sum()).backward()
+            trainer.optimizer.zero_grad(set_to_none=True)
             return None
         if n == 0:
-            if emb is None:   # no valid pose in this rank's block: one forward of its first view
-                v = trainer.views[(pairs[0].sequence, pairs[0].r)]
-                emb = self.forward_strided(v.rgb[None], v.xyz[None])[0]
             return 0.0 * emb.sum()
         return total * (self.world_size * n / n_all)
 

@@ -252,7 +252,9 @@ class MVSSTrainer:
             rec["pairs"].append(prec)
         terms: list[dict] = []
         emb = None
-        pair_losses = self._losses if self.ddp is None else self.ddp.deferred(self._losses)
+        pair_losses = self._losses
+        if self.ddp is not None:  # data-parallel: a rank without a valid pair still joins DDP's forward pass
+            pair_losses, emb = self.ddp.start_step(self, valid_pairs, pairs)
         if valid_pairs:
             keys = sorted({(p.sequence, i) for p, _, _ in valid_pairs for i in (p.r, p.t)})
             slot = {k: j for j, k in enumerate(keys)}
@@ -293,7 +295,7 @@ class MVSSTrainer:
             terms = self.ddp.resolve(terms, timer)
         total, losses = self._combine(terms, pose_losses)
         if self.ddp is not None:
-            total = self.ddp.global_mean(total, emb, self, pairs)
+            total = self.ddp.global_mean(total, emb, self)
         if self.replay is not None and total is not None:
             with timer("losses"):
                 replay = self.replay.loss(self.network, self.step_index, cfg.replay_images)

@@ -1,15 +1,25 @@
-"""`odometry run SEQUENCE --backend NAME --out traj.txt`: track a sequence, write a TUM trajectory."""
+"""`odometry run SEQUENCE --backend NAME --out traj.txt`: track a sequence, write a TUM trajectory.
+
+`odometry run SEQUENCE... --out DIR` (two or more sequences): each sequence is tracked in a pool of
+worker processes (`--jobs`); DIR gets one TUM trajectory per sequence (NAME.txt, with its NAME.txt.run.json
+and NAME.report.json) and summary.json. A sequence that fails is reported and the others go on; the exit
+code is 1 when any failed."""
 from __future__ import annotations
 
 import argparse
 
 from mvss_geo.command_line import INTRINSICS_HELP, nonnegative_int, positive_int
 
-OUTPUTS = {"out": "file", "report": "file"}
+#: --out is checked in `run` (a file for one sequence, a folder for several)
+OUTPUTS = {"report": "file"}
 
 
-def add_range_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("sequence", help="RGB-D sequence folder (any layout open_sequence reads)")
+def add_range_arguments(p: argparse.ArgumentParser, many: bool = False) -> None:
+    if many:
+        p.add_argument("sequence", nargs="+", metavar="SEQUENCE",
+                       help="RGB-D sequence folder(s) (any layout open_sequence reads); several: --out is a folder")
+    else:
+        p.add_argument("sequence", help="RGB-D sequence folder (any layout open_sequence reads)")
     p.add_argument("--start", type=nonnegative_int, default=0, help="first frame (position in the sequence)")
     p.add_argument("--end", type=positive_int, default=None, help="stop before this frame")
     p.add_argument("--stride", type=positive_int, default=1, help="take every n-th frame")
@@ -37,20 +47,41 @@ def apply_open3d_threads(args: argparse.Namespace) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_range_arguments(p)
+    add_range_arguments(p, many=True)
     p.add_argument("--backend", default="posegraph", help="pose source (see `odometry backends`)")
     p.add_argument("-o", "--option", action="append", default=[], metavar="KEY=VALUE",
                    help="backend option, JSON values (e.g. -o method=Intensity -o downsample=2); an option the "
                         "backend does not take is an error listing those it does")
     p.add_argument("--out", required=True, help="output trajectory, TUM format (evo-compatible); its inputs and "
-                   "options are recorded in OUT.run.json (docs/run-folders.md)")
+                   "options are recorded in OUT.run.json (docs/run-folders.md). Several sequences: a folder, one "
+                   "NAME.txt per sequence (NAME: the sequence folder's name) and summary.json")
+    p.add_argument("--jobs", type=positive_int, default=None,
+                   help="several sequences: worker processes tracking at once (default: the CPU count, at most "
+                        "one per sequence)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out even when it holds a trajectory of other inputs or options (or of no run)")
-    p.add_argument("--report", help="write a JSON report (timing, unreliable frames, ATE/RPE if GT exists)")
+    p.add_argument("--report", help="write a JSON report (timing, unreliable frames, ATE/RPE if GT exists); several "
+                   "sequences: always written, as OUT/NAME.report.json")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    from mvss_geo.command_line import check_output_path
+
+    if isinstance(args.sequence, list) and len(args.sequence) > 1:
+        from odometry.cli.run_many import run_many
+
+        check_output_path(args.out, "folder")
+        return run_many(args)
+    if isinstance(args.sequence, list):
+        args.sequence = args.sequence[0]
+    check_output_path(args.out, "file")
+    return run_one(args)
+
+
+def run_one(args: argparse.Namespace, quiet: bool = False) -> dict:
+    """Track one sequence into args.out (and args.report); returns the manifest's summary numbers.
+    `quiet`: no printing, the result is returned (the multi-sequence workers)."""
     from mvss_geo.io_utils import atomic_write_json
     from mvss_geo.run_manifest import prepare_run_file, sequence_fingerprint
     from odometry.pipeline import evaluate_against_gt, parse_options, report, run_backend, write_trajectory
@@ -73,8 +104,11 @@ def run(args: argparse.Namespace) -> int:
         rep = report(traj, args.backend, options, seq, ev, dropped)
         if args.report:
             atomic_write_json(args.report, rep)
-        manifest.finish(frames=len(traj), unreliable=len(traj.unreliable),
-                        ate_rmse_m=ev["ate_m"]["rmse"] if ev else None)
+        summary = {"frames": len(traj), "unreliable": len(traj.unreliable),
+                   "ate_rmse_m": ev["ate_m"]["rmse"] if ev else None}
+        manifest.finish(**summary)
+    if quiet:
+        return {**summary, "trajectory": str(path), "ms_per_frame_median": rep["ms_per_frame"]["median"]}
     print(f"{args.backend}: {len(traj)} frames, median {rep['ms_per_frame']['median']:.1f} ms/frame -> {path}")
     if traj.unreliable:
         print(f"{len(traj.unreliable)} unreliable frame(s):")
