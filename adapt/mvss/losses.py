@@ -75,10 +75,10 @@ def mvss_loss(
     z += [mean_t[:1]] if cnt_t[0] > 0 else []
     z = F.normalize(torch.cat(z), dim=1)
     logits = z @ z.t() / tau
-    logits = logits.masked_fill(torch.eye(len(z), dtype=torch.bool), float("-inf"))
+    logits = logits.masked_fill(torch.eye(len(z), dtype=torch.bool, device=z.device), float("-inf"))
     m = len(pairs)
-    anchors = torch.arange(2 * m)
-    positives = torch.cat([torch.arange(m, 2 * m), torch.arange(m)])
+    anchors = torch.arange(2 * m, device=z.device)
+    positives = torch.cat([torch.arange(m, 2 * m, device=z.device), torch.arange(m, device=z.device)])
     return F.cross_entropy(logits[anchors], positives, reduction="sum") / k
 
 
@@ -130,12 +130,12 @@ def dense_loss(
         with torch.no_grad():
             # a segment uniformly among the others, then a pixel uniformly within it
             seg = others[torch.randint(len(others), (n_negatives,), generator=generator)]
-            u = torch.rand((n_negatives,), generator=generator)
+            u = torch.rand((n_negatives,), generator=generator).to(counts.device)
             pos = starts[seg] + (u * counts[seg]).long().clamp(max=counts[seg].long() - 1)
             negatives = keys_all[order[pos]]                        # N x D
         anchors = F.normalize(feats[anchor_idx], dim=1)
         positive = anchors @ protos[obj]                             # A
         negative = anchors @ negatives.t()                           # A x N
         logits = torch.cat([positive[:, None], negative], 1) / tau
-        losses.append(F.cross_entropy(logits, torch.zeros(n_anchors, dtype=torch.long)))
+        losses.append(F.cross_entropy(logits, torch.zeros(n_anchors, dtype=torch.long, device=logits.device)))
     return torch.stack(losses).mean() if losses else zero

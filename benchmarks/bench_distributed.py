@@ -1,0 +1,186 @@
+"""Data-parallel adaptation speed: training pairs per second with 1 and 2 processes, and a projection of
+the paper's 100-scene pass on 8 processes.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_distributed.py [--scenes 2] [--frames 24] [--size 160 120]
+                                                             [--steps 8] [--pairs-per-step 4] [--repeats 1]
+
+Renders the scenes once (not timed), then runs `adapt.mvss.trainer.adapt` (default recipe, ground-truth
+poses so that tracking is not part of the numbers) with the shipped pretrained network, once in one
+process and once in 2 processes started as torchrun starts them (gloo, env:// on localhost), each
+process single-threaded. Timed: the optimiser steps (`MVSSTrainer.train_step`, collectives included)
+on rank 0; preparation (views, pseudo-labels: the trainer's prepare, pose and pseudo_labels stages) is
+reported apart. After training, the 2 ranks time the
+communication of one step: the gradient all-reduce (the network's parameters, float32) and the
+per-step object gathers (trained-pair counts, log record).
+
+Projection (printed as such): the paper's pass, 100 scenes x 256 frames at gap 10 = 24,600 pairs,
+times the recipe's epochs, on 8 processes with a global batch of 8 (pairs_per_step must be >= the
+process count): steps x (per-pair compute of one process + communication), with the all-reduce scaled
+by the ring factor 2(W-1)/W against the measured 2-rank one and the gathers by W-1. Assumes one core
+(or GPU) per process, no slower than the one measured here, and no tracking time.
+Prints one JSON line per run and the projection.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_SCENES, PAPER_FRAMES, PAPER_GAP = 100, 256, 10
+
+
+def worker(scenes_path: str, result_path: str, options: dict) -> None:
+    """One process of a run (WORLD_SIZE etc. in the environment for the data-parallel one)."""
+    import torch
+    import torch.distributed as dist
+
+    from adapt.checkpoint import load_segmenter
+    from adapt.mvss import distributed
+    from adapt.mvss.config import AdaptConfig
+    from adapt.mvss.trainer import MVSSTrainer, adapt
+
+    torch.set_num_threads(1)
+    dp = distributed.init_from_env("cpu")
+    step_seconds = []
+    step = MVSSTrainer.train_step
+
+    def timed(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return step(self, *a, **kw)
+        finally:
+            step_seconds.append(time.perf_counter() - t0)
+
+    MVSSTrainer.train_step = timed
+    scenes = pickle.loads(Path(scenes_path).read_bytes())
+    seg = load_segmenter(None)
+    cfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), "pose": "gt", "steps": options["steps"],
+                                 "pairs_per_step": options["pairs_per_step"], "checkpoint_every": 0})
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as out:
+        res = adapt(scenes, seg, cfg, out_dir=Path(out))
+    wall = time.perf_counter() - t0
+    comm = {}
+    if dp is not None:
+        grad = torch.zeros(sum(p.numel() for p in seg.network.parameters()))
+        rec = {"step": 0, "pairs": [{"sequence": 0, "r": 1, "t": 11, "matched": 3, "objects_r": 4,
+                                     "objects_t": 4}] * options["pairs_per_step"], "losses": {"intra": 0.1}}
+        ar, ga = [], []
+        for _ in range(30):
+            dist.barrier()
+            t = time.perf_counter()
+            dist.all_reduce(grad)
+            ar.append(time.perf_counter() - t)
+            dist.barrier()
+            t = time.perf_counter()
+            dp.all_gather(2)
+            dp.all_gather(rec)
+            ga.append(time.perf_counter() - t)
+        comm = {"allreduce_ms": 1e3 * statistics.median(ar), "gathers_ms": 1e3 * statistics.median(ga),
+                "gradient_mb": grad.numel() * 4 / 1e6}
+        distributed.shutdown()
+    if distributed.is_writer() and (dp is None or dp.rank == 0):
+        s = res.seconds
+        Path(result_path).write_text(json.dumps({
+            "processes": dp.world_size if dp else 1, "pairs": res.pairs, "trained": res.trained,
+            "train_s": sum(step_seconds), "pairs_per_s": res.pairs / sum(step_seconds),
+            "prepare_s": s["prepare"] + s["pose"] + s["pseudo_labels"], "wall_s": wall, **comm,
+            "frames": sum(len(x) for x in scenes)}))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch(n: int, scenes_path: Path, options: dict, timeout_s: float) -> dict:
+    result = scenes_path.parent / f"result_{n}.json"
+    code = (f"import sys; sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import bench_distributed as b; "
+            f"b.worker({str(scenes_path)!r}, {str(result)!r}, {options!r})")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    if n > 1:
+        env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), WORLD_SIZE=str(n))
+    procs = [subprocess.Popen([sys.executable, "-c", code],
+                              env={**env, **({"RANK": str(r), "LOCAL_RANK": str(r)} if n > 1 else {})})
+             for r in range(n)]
+    try:
+        codes = [p.wait(timeout=timeout_s) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    if any(codes):
+        raise SystemExit(f"a process of the {n}-process run exited with {codes}")
+    return json.loads(result.read_text())
+
+
+def project(one: dict, two: dict, world: int = 8, epochs: float = 4.0) -> dict:
+    """The paper's pass on `world` processes from the measured per-pair cost and communication."""
+    pairs = PAPER_SCENES * (PAPER_FRAMES - PAPER_GAP)
+    visits = pairs * epochs
+    per_pair_s = one["train_s"] / one["pairs"]
+    comm_s = (two["allreduce_ms"] * (2 * (world - 1) / world) + two["gathers_ms"] * (world - 1)) / 1e3
+    steps = visits / world                      # global batch = world: one pair per process and step
+    prepare_per_frame_s = one["prepare_s"] / one["frames"]
+    return {"pairs": pairs, "epochs": epochs, "pair_visits": visits, "processes": world, "global_batch": world,
+            "steps": steps, "per_pair_s": per_pair_s, "comm_per_step_s": comm_s,
+            "train_hours": steps * (per_pair_s + comm_s) / 3600,
+            "one_process_train_hours": visits * per_pair_s / 3600,
+            "prepare_hours_per_process": PAPER_SCENES * PAPER_FRAMES / world * prepare_per_frame_s / 3600}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=2)
+    p.add_argument("--frames", type=int, default=24)
+    p.add_argument("--size", type=int, nargs=2, default=(160, 120), help="render size (the network's input size)")
+    p.add_argument("--steps", type=int, default=8)
+    p.add_argument("--pairs-per-step", type=int, default=4, help="global batch")
+    p.add_argument("--repeats", type=int, default=1, help="runs per process count (medians are printed)")
+    p.add_argument("--timeout", type=float, default=1800)
+    args = p.parse_args(argv)
+    from adapt.mvss.compare import target_config
+    from adapt.mvss.config import AdaptConfig
+    from mvss_geo.datasets.graspnet_writer import scene_seed
+    from mvss_geo.synth import render_sequence
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scenes_path = Path(tmp) / "scenes.pkl"
+        scenes = [render_sequence(target_config(args.frames), scene_seed(0, "target", s), args.frames,
+                                  tuple(args.size)) for s in range(args.scenes)]
+        scenes_path.write_bytes(pickle.dumps(scenes))
+        options = {"steps": args.steps, "pairs_per_step": args.pairs_per_step}
+        runs: dict[int, list[dict]] = {1: [], 2: []}
+        for _ in range(args.repeats):
+            for n in (1, 2):
+                r = launch(n, scenes_path, options, args.timeout)
+                runs[n].append(r)
+                print(json.dumps(r))
+    med = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}
+    ratio = med[2]["pairs_per_s"] / med[1]["pairs_per_s"]
+    print(f"training pairs/s: 1 process {med[1]['pairs_per_s']:.3f}, 2 processes {med[2]['pairs_per_s']:.3f} "
+          f"(ratio {ratio:.2f}); 2-rank communication per step: all-reduce {med[2]['allreduce_ms']:.1f} ms "
+          f"({med[2]['gradient_mb']:.2f} MB), gathers {med[2]['gathers_ms']:.1f} ms")
+    pr = project(med[1], med[2], epochs=AdaptConfig().epochs)
+    print(json.dumps({"projection": pr}))
+    print(f"PROJECTION (not measured): the paper's pass ({pr['pairs']} pairs x {pr['epochs']:g} epochs) on "
+          f"{pr['processes']} processes, global batch {pr['global_batch']}: {pr['steps']:.0f} steps x "
+          f"({pr['per_pair_s']:.3f} s compute + {pr['comm_per_step_s'] * 1e3:.0f} ms communication) = "
+          f"{pr['train_hours']:.1f} h of training (one process: {pr['one_process_train_hours']:.1f} h), plus "
+          f"{pr['prepare_hours_per_process']:.1f} h of view and pseudo-label preparation per process "
+          f"(tracking not included)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
