@@ -15,7 +15,7 @@ per-step object gathers (trained-pair counts, log record).
 
 Projection (printed as such): the paper's pass, 100 scenes x 256 frames at gap 10 = 24,600 pairs,
 times the recipe's epochs, on 8 processes with a global batch of 8 (pairs_per_step must be >= the
-process count): steps x (per-pair compute of one process + communication), with the all-reduce scaled
+process count): steps x (per-pair CPU time of one process + communication), with the all-reduce scaled
 by the ring factor 2(W-1)/W against the measured 2-rank one and the gathers by W-1. Assumes one core
 (or GPU) per process, no slower than the one measured here, and no tracking time.
 Prints one JSON line per run and the projection.
@@ -50,15 +50,16 @@ def worker(scenes_path: str, result_path: str, options: dict) -> None:
 
     torch.set_num_threads(1)
     dp = distributed.init_from_env("cpu")
-    step_seconds = []
+    step_seconds, step_cpu = [], []
     step = MVSSTrainer.train_step
 
     def timed(self, *a, **kw):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             return step(self, *a, **kw)
         finally:
             step_seconds.append(time.perf_counter() - t0)
+            step_cpu.append(time.process_time() - c0)
 
     MVSSTrainer.train_step = timed
     scenes = pickle.loads(Path(scenes_path).read_bytes())
@@ -93,6 +94,7 @@ def worker(scenes_path: str, result_path: str, options: dict) -> None:
         Path(result_path).write_text(json.dumps({
             "processes": dp.world_size if dp else 1, "pairs": res.pairs, "trained": res.trained,
             "train_s": sum(step_seconds), "pairs_per_s": res.pairs / sum(step_seconds),
+            "train_cpu_s": sum(step_cpu), "cpu_pairs_per_s": res.pairs / sum(step_cpu),
             "prepare_s": s["prepare"] + s["pose"] + s["pseudo_labels"], "wall_s": wall, **comm,
             "frames": sum(len(x) for x in scenes)}))
 
@@ -128,7 +130,7 @@ def project(one: dict, two: dict, world: int = 8, epochs: float = 4.0) -> dict:
     """The paper's pass on `world` processes from the measured per-pair cost and communication."""
     pairs = PAPER_SCENES * (PAPER_FRAMES - PAPER_GAP)
     visits = pairs * epochs
-    per_pair_s = one["train_s"] / one["pairs"]
+    per_pair_s = one["train_cpu_s"] / one["pairs"]      # CPU time: the cost on one idle core
     comm_s = (two["allreduce_ms"] * (2 * (world - 1) / world) + two["gathers_ms"] * (world - 1)) / 1e3
     steps = visits / world                      # global batch = world: one pair per process and step
     prepare_per_frame_s = one["prepare_s"] / one["frames"]
@@ -168,8 +170,10 @@ def main(argv=None) -> int:
                 print(json.dumps(r))
     med = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}
     ratio = med[2]["pairs_per_s"] / med[1]["pairs_per_s"]
-    print(f"training pairs/s: 1 process {med[1]['pairs_per_s']:.3f}, 2 processes {med[2]['pairs_per_s']:.3f} "
-          f"(ratio {ratio:.2f}); 2-rank communication per step: all-reduce {med[2]['allreduce_ms']:.1f} ms "
+    cpu_ratio = med[2]["cpu_pairs_per_s"] / med[1]["cpu_pairs_per_s"]
+    print(f"training pairs/s (wall): 1 process {med[1]['pairs_per_s']:.3f}, 2 processes {med[2]['pairs_per_s']:.3f} "
+          f"(ratio {ratio:.2f}); per CPU second of rank 0 (one idle core per process): {med[1]['cpu_pairs_per_s']:.3f}"
+          f" vs {med[2]['cpu_pairs_per_s']:.3f} (ratio {cpu_ratio:.2f}); 2-rank communication per step: all-reduce {med[2]['allreduce_ms']:.1f} ms "
           f"({med[2]['gradient_mb']:.2f} MB), gathers {med[2]['gathers_ms']:.1f} ms")
     pr = project(med[1], med[2], epochs=AdaptConfig().epochs)
     print(json.dumps({"projection": pr}))

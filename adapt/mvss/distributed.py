@@ -316,15 +316,15 @@ def merge_record(rec: dict) -> dict:
     out["pairs"] = [p for r in recs for p in r["pairs"]]
     counts = [sum(1 for p in r["pairs"] if "skipped" not in p and "matched" in p) for r in recs]
     losses: dict = {}
-    for name in {n for r in recs for n in r["losses"]}:
+    for name in dict.fromkeys(n for r in recs for n in r["losses"]):
         w = [(c, r["losses"][name]) for c, r in zip(counts, recs) if name in r["losses"] and c > 0]
         if w:
             losses[name] = float(sum(c * v for c, v in w) / sum(c for c, _ in w))
-    out["losses"] = {k: losses[k] for k in sorted(losses, key=list(recs[0]["losses"]).index)} \
-        if set(losses) <= set(recs[0]["losses"]) else losses
+    out["losses"] = losses
     totals = [r["total"] for r in recs]
     out["total"] = None if all(t is None for t in totals) else sum(t or 0.0 for t in totals) / dp.world_size
-    out["seconds"] = {k: max(r["seconds"].get(k, 0.0) for r in recs) for k in {k for r in recs for k in r["seconds"]}}
+    out["seconds"] = {k: max(r["seconds"].get(k, 0.0) for r in recs)
+                      for k in dict.fromkeys(k for r in recs for k in r["seconds"])}
     return out
 
 

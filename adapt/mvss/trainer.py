@@ -449,7 +449,7 @@ def adapt(
     stop_after: Optional[int] = None,
     meta: Optional[dict] = None,
     trajectory_dir: Optional[Path] = None,
-    device: str = "cpu",
+    device: Optional[str] = None,
 ) -> AdaptResult:
     """Adapt `segmenter` (its network is trained in place) on `sequences` without labels.
 
@@ -460,7 +460,7 @@ def adapt(
         resume: continue from out_dir/checkpoint.pt when it exists (same options required).
         stop_after: stop after this many steps of this call (interruption tests, learning curves).
         trajectory_dir: where tracked trajectories are cached (default: out_dir).
-        device: where the network trains ("cpu", "cuda"). Under torchrun (WORLD_SIZE > 1, after
+        device: where the network trains ("cpu", "cuda"; None: where it is). Under torchrun (WORLD_SIZE > 1, after
             `adapt.mvss.distributed.init_from_env`) the run is data-parallel: see that module.
     Raises:
         NothingTrainedError: no pair was trained (every pose invalid, no matched object, no depth).
@@ -483,7 +483,8 @@ def adapt(
     dp = distributed.current()
     if dp is not None:
         device = str(dp.device)
-    segmenter.network.to(device)
+    if device is not None:
+        segmenter.network.to(device)
     trainer = MVSSTrainer(segmenter, config)
     t_start = time.perf_counter()
     writer = distributed.is_writer()

@@ -130,8 +130,13 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from adapt.mvss.compare import run_compare
+    from adapt.mvss.distributed import launched_world
     from adapt.mvss.report import write_report
+    from mvss_geo.errors import ConfigError
 
+    if launched_world()[1] > 1:
+        raise ConfigError("mvss compare runs in one process (its rows are single-process adaptations); start it "
+                          "without torchrun, or use `torchrun ... -m mvss_geo.cli adapt` for one data-parallel run")
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
