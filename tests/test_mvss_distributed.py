@@ -1,6 +1,8 @@
 """Data-parallel adaptation: 2 local CPU processes (gloo, env:// rendezvous) on two tiny rendered scenes
 train the weights one process trains with the same global batch and seed, also when a rank is killed
 and both restart from the checkpoint."""
+from __future__ import annotations
+
 import copy
 import json
 import os
@@ -33,7 +35,7 @@ WORKER = r"""
 import os, sys, torch
 sys.path.insert(0, {tests!r})
 import test_mvss_distributed as t
-t.worker({out!r}, {state!r}, {scenes!r}, {die_at!r})
+t.worker({out!r}, {state!r}, {scenes!r}, {die_at!r}, {changes!r})
 """
 
 
@@ -55,9 +57,9 @@ def _segmenter(state):
     return Segmenter(net, size=SIZE, max_shift_pixels=1000, num_seeds=30)
 
 
-def worker(out: str, state_path: str, scenes_path: str, die_at: int) -> None:
+def worker(out: str, state_path: str, scenes_path: str, die_at: int, changes: dict) -> None:
     """One rank (run in a subprocess with WORLD_SIZE/RANK/MASTER_* set): adapt both scenes into `out`;
-    rank 1 dies (os._exit, as if killed) when it reaches step `die_at` (-1: never)."""
+    rank 1 dies (os._exit, as if killed) when it reaches step `die_at` (-1: never); `changes`: to CONFIG."""
     from adapt.mvss import distributed
     from adapt.mvss.trainer import MVSSTrainer
 
@@ -74,7 +76,7 @@ def worker(out: str, state_path: str, scenes_path: str, die_at: int) -> None:
         MVSSTrainer.train_step = dying
     try:
         scenes = pickle.loads(Path(scenes_path).read_bytes())
-        adapt(scenes, _segmenter(torch.load(state_path)), AdaptConfig(**CONFIG), out_dir=Path(out))
+        adapt(scenes, _segmenter(torch.load(state_path)), AdaptConfig(**{**CONFIG, **changes}), out_dir=Path(out))
     finally:
         distributed.shutdown()
 
@@ -85,14 +87,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _launch(out: Path, state_path: Path, die_at: int = -1) -> list[int]:
+def _launch(out: Path, state_path: Path, die_at: int = -1, changes: dict | None = None) -> list[int]:
     scenes_path = state_path.parent / "scenes.pkl"
     """Start 2 ranks as torchrun would (env:// on localhost); return their exit codes. When a rank dies,
     the other is stopped as torchrun stops the remaining workers."""
     env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(_free_port()), "WORLD_SIZE": "2",
            "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     code = WORKER.format(tests=str(ROOT / "tests"), out=str(out), state=str(state_path), scenes=str(scenes_path),
-                         die_at=die_at)
+                         die_at=die_at, changes=changes or {})
     procs = [subprocess.Popen([sys.executable, "-c", code], env={**env, "RANK": str(r), "LOCAL_RANK": str(r)},
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for r in range(2)]
     deadline = time.monotonic() + TIMEOUT_S
@@ -177,6 +179,18 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
     s1, s2 = (json.loads((d / "summary.json").read_text()) for d in (one, two))
     for key in ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total"):
         assert s1[key] == s2[key], key
+
+
+def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained, tmp_path):
+    """EMA teacher: the pseudo-labels are clusters of each step's full-size embeddings (no cache)."""
+    changes = {"teacher": "ema", "ema_momentum": 0.5, "checkpoint_every": 0}
+    adapt(pickle.loads((pretrained.parent / "scenes.pkl").read_bytes()), _segmenter(torch.load(pretrained)),
+          AdaptConfig(**{**CONFIG, **changes}), out_dir=tmp_path / "one")
+    _launch(tmp_path / "two", pretrained, changes=changes)
+    w1, w2 = _weights(tmp_path / "one"), _weights(tmp_path / "two")
+    for k in w1:
+        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
+    assert _strip(read_log(tmp_path / "one" / "log.jsonl")) == _strip(read_log(tmp_path / "two" / "log.jsonl"))
 
 
 def test_work_split_is_balanced():
