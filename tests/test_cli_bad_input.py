@@ -289,8 +289,10 @@ def scenes(tmp_path_factory):
 
 
 def _adapt(scene, out, *extra, weights):
+    # the tiny network's own clusters (a frozen teacher) and no replay: the CLI's mechanics, in seconds
     return mvss(["adapt", str(scene), "--pose", "gt", "--weights", weights, "--out", str(out), "--gap", "2",
-                 "--max-pairs", "2", "--no-progress", *extra])
+                 "--max-pairs", "2", "--pseudo-labels", "network", "--adapt-option", "replay_images=0",
+                 "--no-progress", *extra])
 
 
 def test_adapt_resume_with_other_inputs_is_refused_before_the_library(scenes, tiny_ckpt, tmp_path, capsys):
@@ -332,7 +334,7 @@ def test_adapt_zero_trained_pairs_is_an_error(scenes, tiny_ckpt, tmp_path, capsy
     out = tmp_path / "run"
     assert _adapt(scene, out, weights=tiny_ckpt) == 1
     line = error_line(capsys)
-    assert "no pair was trained" in line and "2 no matched objects" in line and "0 had no reliable pose" in line
+    assert "no pair was trained" in line and "had no matched object" in line and "0 failed the pose check" in line
     m = read_manifest(out / MANIFEST_NAME)
     assert m["status"] == "failed" and "no pair was trained" in m["error"]
     with pytest.raises(SystemExit) as e:

@@ -19,7 +19,7 @@ from mvss_geo.errors import ConfigError  # noqa: E402
 SIZE = (64, 48)
 #: small losses, per-frame network pseudo-labels of a frozen teacher: the cheapest real configuration
 FAST = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=2,
-            warmup_steps=2)
+            warmup_steps=2, replay_images=0)
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
     assert all(len(r["pairs"]) == 2 for r in recs)
     trained = [p for r in recs for p in r["pairs"] if "skipped" not in p]
     assert trained and res.trained == len(trained) and all(p["matched"] >= 1 for p in trained)
-    assert set(recs[0]["losses"]) == {"intra", "intra_bg", "mvss", "dense"}
+    assert set(recs[0]["losses"]) == {"intra", "intra_bg", "inter", "mvss", "dense"}
     assert recs[0]["lr"] < recs[1]["lr"]                                       # warm-up
     assert any(not torch.equal(v, before[k]) for k, v in seg.network.state_dict().items())
     assert (tmp_path / "checkpoint.pt").is_file() and (tmp_path / "summary.json").is_file()
@@ -113,6 +113,20 @@ def test_adaptation_steps_train_and_log(scene, pretrained, tmp_path):
     recs = read_log(tmp_path / "paper" / "log.jsonl")
     assert [(r["pairs"][0]["r"], r["pairs"][0]["t"]) for r in recs] == [(0, 3), (3, 6)]
     assert all(set(r["losses"]) <= {"intra", "mvss", "dense"} for r in recs)
+
+
+def test_replay_adds_the_pretraining_loss_on_pretrain_domain_images(scene, pretrained, tmp_path):
+    from adapt.mvss.replay import Replay
+
+    cfg = AdaptConfig(**{**FAST, "replay_images": 2, "replay_scenes": 1}, steps=2)
+    res = adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
+    recs = read_log(tmp_path / "log.jsonl")
+    assert res.trained >= 1 and all(r["losses"]["replay"] > 0 for r in recs if r["losses"])
+    pool = Replay(1, 4, SIZE, seed=0)
+    assert len(pool.samples) == 4 and pool.samples.labels.max() >= 1   # labelled pretrain-domain frames
+    seg = _segmenter(pretrained)
+    a, b = pool.loss(seg.network, 3, 2), pool.loss(seg.network, 3, 2)
+    assert torch.equal(a, b) and a.requires_grad                        # deterministic for (seed, step)
 
 
 def test_repeated_step_on_the_same_pairs_lowers_their_loss(scene, pretrained):
@@ -279,7 +293,7 @@ def test_background_weight_follows_the_table_share(scene, pretrained, tmp_path):
         assert 0 < share <= 1
         l = r["losses"]
         expected = (cfg.w_intra * l["intra"] + cfg.w_intra_background * share / 2.0 * l["intra_bg"]
-                    + cfg.w_mvss * l["mvss"] + cfg.w_dense * l["dense"])
+                    + cfg.w_inter * l["inter"] + cfg.w_mvss * l["mvss"] + cfg.w_dense * l["dense"])
         assert abs(r["total"] - expected) < 1e-3 * max(1.0, abs(expected))
 
 

@@ -8,17 +8,27 @@ never of the video adapted on. Deterministic for (seed, step).
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from adapt.losses import ucn_losses
 from adapt.train_seg import TrainConfig, batch_indices, make_batch, render_samples, step_generator
 
 
+@functools.lru_cache(maxsize=2)
+def _pool(scenes: int, views: int, size: tuple[int, int], seed: int):
+    """Rendered at twice the network size and area-downsampled (as the pretraining data); kept per process,
+    so the rows of one `mvss compare` render it once."""
+    return render_samples("pretrain", scenes, views, seed=seed, size=size, render_size=(2 * size[0], 2 * size[1]),
+                          progress=False)
+
+
 class Replay:
     """`scenes` x `views` pretrain-domain frames rendered once at the network size (W, H)."""
 
     def __init__(self, scenes: int, views: int, size: tuple[int, int], seed: int = 0) -> None:
-        self.samples = render_samples("pretrain", scenes, views, seed=seed, size=size, progress=False)
+        self.samples = _pool(int(scenes), int(views), (int(size[0]), int(size[1])), int(seed))
         self.seed = seed
         self.loss_config = TrainConfig()
 
