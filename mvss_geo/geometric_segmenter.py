@@ -61,13 +61,18 @@ class GeometricSegmenter:
             plane = -plane
         return plane
 
-    def segment_small(self, depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """Labels at the depth image's own size (depth already subsampled to the working resolution)."""
+    def segment_small(self, depth_m: np.ndarray, K: np.ndarray, plane: Optional[np.ndarray] = None) -> np.ndarray:
+        """Labels at the depth image's own size (depth already subsampled to the working resolution).
+
+        plane: the table plane (a, b, c, d), camera on the positive side, if the caller fitted it
+        (e.g. with a seeded RANSAC of its own); default: `fit_plane` (Open3D's RANSAC).
+        """
         h, w = depth_m.shape
         xyz = backproject(depth_m, K)
         valid = depth_m > 0
         labels = np.zeros((h, w), dtype=np.int32)
-        plane = self.fit_plane(xyz[valid])
+        if plane is None:
+            plane = self.fit_plane(xyz[valid])
         if plane is None:
             return labels
         height = xyz @ plane[:3] + plane[3]

@@ -162,7 +162,7 @@ def test_adapt_pose_option_reaches_the_pose_provider(tmp_path, tiny_ckpt, capsys
     # track this 64x48 render reliably, so the one pair is skipped: zero trained pairs is an error saying so)
     out = tmp_path / "c"
     assert main(base + ["--pose", "rgbd", "-o", "downsample=2", "--out", str(out)]) == 1
-    assert "no pair was trained: of 1 pair(s), 1 had no reliable pose" in capsys.readouterr().err
+    assert "none of the 1 pairs has a reliable pose" in capsys.readouterr().err
     assert json.loads((out / "config.json").read_text())["pose_options"] == {"downsample": 2}
 
 

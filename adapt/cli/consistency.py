@@ -46,17 +46,18 @@ def run(args: argparse.Namespace) -> int:
             from odometry.registry import create
 
             poses.append(create(args.score_poses).track(s).T_world_cam)
+    cfg = config_from_args(args, checkpoint_every=0)
     weights = args.weights or [None]
     scored = [(w or "pretrained (shipped)", load_segmenter(w)) for w in weights]
     if args.adapt_out:
         seg = load_segmenter(weights[0])
-        adapt(seqs, seg, config_from_args(args, checkpoint_every=0), out_dir=args.adapt_out, resume=False,
+        adapt(seqs, seg, cfg, out_dir=args.adapt_out, resume=False,
               progress=True, meta={"command": "mvss consistency --adapt-out"})
-        scored.append((f"adapted ({args.adapt_out}/checkpoint.pt, pose {args.pose})", seg))
+        scored.append((f"adapted ({args.adapt_out}/checkpoint.pt, pose {cfg.pose})", seg))
     results = []
     for name, seg in scored:
         for s, T in zip(seqs, poses):
-            r = sequence_consistency(s, seg.segment, T, gap=args.gap, stride=args.score_stride)
+            r = sequence_consistency(s, seg.segment, T, gap=cfg.gap, stride=args.score_stride)
             results.append({"weights": name, "sequence": str(s.path), **r.as_dict()})
             score = (f"{100 * r.score:.1f} %" if math.isfinite(r.score)
                      else "undefined (no predicted object on any co-visible pixel)")

@@ -22,8 +22,13 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
     h, w = depth_m.shape
     min_points = max(5, int(round(min_points_at_320x240 * h * w / (320 * 240))))
     seg = GeometricSegmenter(stride=1, min_points=min_points, seed=seed)
-    return seg.segment_small(np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32),
-                             np.asarray(K, dtype=np.float64)).astype(np.int64)
+    depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+    # the seeded numpy RANSAC below (Open3D's is not repeatable across calls): the same labels for a seed,
+    # so a resumed adaptation repeats the uninterrupted one
+    plane = fit_plane(backproject(depth, K)[depth > 0], seg.plane_dist_m, seed=seed)
+    if plane is None:
+        return np.zeros(depth.shape, dtype=np.int64)
+    return seg.segment_small(depth, np.asarray(K, dtype=np.float64), plane=plane).astype(np.int64)
 
 
 def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
