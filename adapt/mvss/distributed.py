@@ -330,9 +330,7 @@ def merge_record(rec: dict) -> dict:
 
 def merged_counters(result) -> dict:
     """The run's counters over every rank (additive ones summed; the collapse watch combined)."""
-    from adapt.mvss.trainer import AdaptResult
-
-    mine = {k: getattr(result, k) for k in AdaptResult._COUNTERS}
+    mine = {k: getattr(result, k) for k in type(result)._COUNTERS}
     dp = _CURRENT
     if dp is None:
         return mine
