@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 48)
 #: 2 scenes x 7 pairs, a global batch of 3 (2 + 1 per rank), cached pseudo-labels of a frozen teacher
 CONFIG = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=3,
+              replay_images=0,
               warmup_steps=2, steps=4, checkpoint_every=2, seed=3)
 TIMEOUT_S = 240
 
