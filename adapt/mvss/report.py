@@ -188,7 +188,7 @@ def plot_f_vs_ate(rows: list[dict], path: Path) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("ATE RMSE of the poses used (cm; gt shown at 0.05)")
     ax.set_ylabel("Overlap F (%)")
-    ax.set_title("Segmentation F against pose error (dotted: pretrained, dashed: supervised)")
+    ax.set_title("F against pose error (dotted: pretrained, dashed: supervised)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
