@@ -141,3 +141,25 @@ def make_graspnet(tmp_path):
         return root
 
     return make
+
+
+def tiny_pretrained_state(scene, size: tuple[int, int]) -> dict:
+    """State dict of a tiny `small` network that already finds some objects of `scene` (15 supervised
+    steps on every 3rd frame's labels); the starting point of the adaptation tests."""
+    import torch
+
+    from adapt.losses import ucn_losses
+    from adapt.networks import build_network
+    from adapt.preprocess import frames_to_batch
+
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 16))
+    batch = frames_to_batch(scene.frames[::3], size)
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(15):
+        intra, inter = ucn_losses(net(batch["rgb"], batch["xyz"]), batch["labels"], max_pixels=200, generator=gen)
+        opt.zero_grad()
+        (intra + inter).backward()
+        opt.step()
+    return net.state_dict()

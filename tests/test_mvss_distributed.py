@@ -122,23 +122,11 @@ def _launch(out: Path, state_path: Path, die_at: int = -1, changes: dict | None 
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory):
-    from adapt.losses import ucn_losses
-    from adapt.networks import build_network
-    from adapt.preprocess import frames_to_batch
+    from conftest import tiny_pretrained_state
 
-    scene = _scenes()[0]
-    torch.manual_seed(0)
-    net = build_network("small", widths=(8, 16, 16, 16))
-    batch = frames_to_batch(scene.frames[::3], SIZE)
-    opt = torch.optim.Adam(net.parameters(), 3e-3)
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(15):
-        intra, inter = ucn_losses(net(batch["rgb"], batch["xyz"]), batch["labels"], max_pixels=200, generator=gen)
-        opt.zero_grad()
-        (intra + inter).backward()
-        opt.step()
+    state = tiny_pretrained_state(_scenes()[0], SIZE)
     path = tmp_path_factory.mktemp("pretrained") / "state.pt"
-    torch.save(net.state_dict(), path)
+    torch.save(state, path)
     (path.parent / "scenes.pkl").write_bytes(pickle.dumps(_scenes()))
     return path
 

@@ -7,7 +7,6 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from adapt.losses import ucn_losses  # noqa: E402
 from adapt.mvss.config import AdaptConfig  # noqa: E402
 from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs, sample_pairs  # noqa: E402
 from adapt.mvss.trainer import MVSSTrainer, NothingTrainedError, adapt, learning_rate, read_log  # noqa: E402
@@ -32,17 +31,9 @@ def scene():
 @pytest.fixture(scope="module")
 def pretrained(scene):
     """A tiny network that already finds some objects (a few supervised steps on the scene's labels)."""
-    torch.manual_seed(0)
-    net = build_network("small", widths=(8, 16, 16, 16))
-    batch = frames_to_batch(scene.frames[::3], SIZE)
-    opt = torch.optim.Adam(net.parameters(), 3e-3)
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(15):
-        intra, inter = ucn_losses(net(batch["rgb"], batch["xyz"]), batch["labels"], max_pixels=200, generator=gen)
-        opt.zero_grad()
-        (intra + inter).backward()
-        opt.step()
-    return net.state_dict()
+    from conftest import tiny_pretrained_state
+
+    return tiny_pretrained_state(scene, SIZE)
 
 
 def _segmenter(state) -> Segmenter:

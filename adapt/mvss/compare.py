@@ -91,10 +91,9 @@ DOMAINS = ("target", "clutter")
 
 def supervised_weights(domain: str) -> Path:
     """The shipped supervised upper bound of a benchmark domain."""
-    from adapt import checkpoint
+    from adapt.checkpoint import SUPERVISED_CLUTTER_WEIGHTS, SUPERVISED_WEIGHTS
 
-    return checkpoint.SUPERVISED_WEIGHTS if domain == "target" else getattr(
-        checkpoint, "SUPERVISED_CLUTTER_WEIGHTS", checkpoint.WEIGHTS_DIR / "seg_small_supervised_clutter.pt")
+    return SUPERVISED_WEIGHTS if domain == "target" else SUPERVISED_CLUTTER_WEIGHTS
 
 
 def target_config(frames: int, domain: str = "target"):

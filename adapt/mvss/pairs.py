@@ -86,7 +86,3 @@ class PairSchedule:
             epoch, pos = divmod(j, n)
             out.append(self.pairs[int(self._epoch_order(epoch)[pos])])
         return out
-
-    def sequences_before(self, k: int) -> set[int]:
-        """The sequences whose pairs appear in steps 0 .. k-1."""
-        return {p.sequence for i in range(min(k, self.n_steps)) for p in self.step(i)}

@@ -33,6 +33,11 @@ class PairPoses:
         self.trajectories: dict[int, Trajectory] = {}
         self.seconds_prepare: float = 0.0
 
+    @property
+    def needs_frames(self) -> bool:
+        """Whether `pair` / `pose_loss` read the two frames (else the trajectory alone answers)."""
+        return bool(self.parameters())
+
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
         """Called before the first pair of a sequence (tracking happens here)."""
 

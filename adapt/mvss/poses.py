@@ -94,6 +94,10 @@ class TrackedPairPoses(PairPoses):
         self.max_translation_m = max_translation_m
         self.max_rotation_rad = max_rotation_rad
 
+    @property
+    def needs_frames(self) -> bool:
+        return self.check == "fb"     # the forward-backward test re-registers the two frames
+
     def prepare(self, seq_index: int, sequence: RGBDSequence, cache_dir: Optional[Path] = None) -> None:
         cached = None
         if cache_dir is not None:

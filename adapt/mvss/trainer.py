@@ -234,7 +234,7 @@ class MVSSTrainer:
         cfg = self.config
         timer = _Timer(self.result.seconds)
         rec: dict = {"step": self.step_index, "lr": learning_rate(cfg, self.step_index, n_steps), "pairs": []}
-        needs_frames = bool(self.poses.parameters()) or getattr(self.poses, "check", "") == "fb"
+        needs_frames = self.poses.needs_frames
         valid_pairs, pose_losses = [], []
         for p in pairs:
             frames = (sequences[p.sequence][p.r], sequences[p.sequence][p.t]) if needs_frames else (None, None)
@@ -561,7 +561,7 @@ def adapt(
 def _check_pairs_have_poses(trainer: MVSSTrainer, plan: PairSchedule, sequences) -> None:
     """Tracked and ground-truth poses are known before training: stop early, with the reason, when no
     pair has a valid pose; otherwise log how many pairs will be skipped."""
-    if trainer.poses.parameters() or getattr(trainer.poses, "check", "") == "fb":
+    if trainer.poses.needs_frames:
         return
     bad: dict[str, int] = {}
     for p in plan.pairs:
