@@ -551,6 +551,7 @@ def adapt(
     if out_dir is not None and writer:
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": finished,
                                                      "steps_scheduled": len(plan)})
+    distributed.barrier()  # data-parallel: every rank leaves the run together (none tears down mid-write)
     if finished and res.trained == 0:
         raise NothingTrainedError(
             f"adapt: no pair was trained in {res.pairs} pairs: {res.skipped_pose} failed the pose check, "
