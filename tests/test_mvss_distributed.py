@@ -1,6 +1,7 @@
 """Data-parallel adaptation: 2 local CPU processes (gloo, env:// rendezvous) on two tiny rendered scenes
-train the weights one process trains with the same global batch and seed, also when a rank is killed
-and both restart from the checkpoint."""
+train the weights one process trains with the same global batch and seed (replay of pretrain-domain
+images on, as the default recipe, and off), also when a rank is killed and both restart from the
+checkpoint."""
 from __future__ import annotations
 
 import copy
@@ -26,9 +27,10 @@ from adapt.mvss.trainer import adapt, read_log  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 48)
-#: 2 scenes x 7 pairs, a global batch of 3 (2 + 1 per rank), cached pseudo-labels of a frozen teacher
+#: 2 scenes x 7 pairs, a global batch of 3 (2 + 1 per rank), cached pseudo-labels of a frozen teacher,
+#: 3 replayed images per step (2 + 1 per rank) from a pool of 4
 CONFIG = dict(pose="gt", gap=3, dense_anchors=32, dense_negatives=32, pseudo_labels="network", pairs_per_step=3,
-              replay_images=0,
+              replay_images=3, replay_scenes=1,
               warmup_steps=2, steps=4, checkpoint_every=2, seed=3)
 TIMEOUT_S = 240
 
@@ -160,6 +162,7 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
     trained = [[int("skipped" not in p) for p in r["pairs"]] for r in r2]
     assert any(sum(t[:2]) != 2 * t[2] for t in trained)        # some step's ranks train unequal pair counts
     assert any(t[2] == 0 and sum(t[:2]) > 0 for t in trained)  # and rank 1 trains none while rank 0 does
+    assert all("replay" in r["losses"] for r in r1 if r["total"] is not None)
     for a, b in zip(r1, r2):
         assert (a["total"] is None) == (b["total"] is None)
         if a["total"] is not None:
@@ -171,8 +174,8 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
 
 
 def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained, tmp_path):
-    """EMA teacher: the pseudo-labels are clusters of each step's full-size embeddings (no cache)."""
-    changes = {"teacher": "ema", "ema_momentum": 0.5, "checkpoint_every": 0}
+    """EMA teacher: the pseudo-labels are clusters of each step's full-size embeddings (no cache); no replay."""
+    changes = {"teacher": "ema", "ema_momentum": 0.5, "checkpoint_every": 0, "replay_images": 0}
     adapt(pickle.loads((pretrained.parent / "scenes.pkl").read_bytes()), _segmenter(torch.load(pretrained)),
           AdaptConfig(**{**CONFIG, **changes}), out_dir=tmp_path / "one")
     _launch(tmp_path / "two", pretrained, changes=changes)
@@ -180,6 +183,36 @@ def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained,
     for k in w1:
         assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
     assert _strip(read_log(tmp_path / "one" / "log.jsonl")) == _strip(read_log(tmp_path / "two" / "log.jsonl"))
+
+
+@pytest.mark.parametrize("world", [2, 4])
+def test_replay_shares_of_the_rank_blocks_sum_to_the_one_process_loss_and_gradient(world):
+    """3 replayed images over 2 ranks (2 + 1) and over 4 (one rank without an image)."""
+    import dataclasses
+
+    from adapt.mvss.replay import Replay
+    from adapt.networks import build_network
+
+    torch.manual_seed(0)
+    net = build_network("small", widths=(8, 16, 16, 16))
+    replay = Replay(1, 4, SIZE, seed=3)
+    # few pixels per cluster: every cluster draws, so a block must repeat the draws of the images before it
+    replay.loss_config = dataclasses.replace(replay.loss_config, max_pixels=40)
+
+    def gradients(loss):
+        net.zero_grad(set_to_none=True)
+        loss.backward()
+        return [p.grad.clone() for p in net.parameters()]
+
+    full = replay.loss(net, 5, 3)
+    expected = gradients(full)
+    blocks = [DataParallel(r, world, r, torch.device("cpu"), "gloo").block(3) for r in range(world)]
+    shares = [replay.loss(net, 5, 3, b) for b in blocks]
+    assert float(sum(shares).detach()) == pytest.approx(float(full.detach()), rel=1e-5)
+    even = [float(full.detach()) * len(range(3)[b]) / 3 for b in blocks]   # the images' losses differ
+    assert any(float(s.detach()) != pytest.approx(e) for s, e in zip(shares, even))
+    for g, e in zip(gradients(sum(s for s in shares if s.requires_grad)), expected):
+        assert torch.allclose(g, e, rtol=1e-4, atol=1e-5 * float(e.abs().max())), (g - e).abs().max()
 
 
 def test_work_split_is_balanced():
@@ -202,3 +235,6 @@ def test_single_process_makes_no_process_group(monkeypatch):
         distributed.init_from_env()
     with pytest.raises(ConfigError, match="pairs_per_step"):
         distributed.check_supported(AdaptConfig(pairs_per_step=1), 2)
+    with pytest.raises(ConfigError, match="--pose sfm runs in one process only"):
+        distributed.check_supported(AdaptConfig(pose="sfm"), 2)
+    distributed.check_supported(AdaptConfig(), 2)   # the default recipe (replay on) runs data-parallel

@@ -13,7 +13,11 @@ How a data-parallel run divides the work:
   the global batch) and takes a contiguous, balanced block of each step's pairs. Each loss term is
   seeded with the pair's index among the step's trained pairs in the single-process order, and the
   per-rank loss is scaled by world_size x local trained pairs / global trained pairs, so that the
-  gradient DDP averages equals the single-process mean over the global batch.
+  gradient DDP averages equals the single-process mean over the global batch. Replay: each rank
+  computes the replay loss on its contiguous block of the step's replayed images (the images, their
+  augmentation and pixel draws those of one process), weighted by its share of them and by
+  world_size, in the same backward pass as its pair losses; DDP's average is then the single-process
+  gradient of the replay loss over all the images.
 - output: rank 0 alone writes the checkpoint, run log, cached pseudo-labels and summary (atomic
   writers); the run log holds the whole step (every rank's pairs, in schedule order); counters in
   the checkpoint and summary are sums over the ranks. Trajectory caches are written by the rank
@@ -221,9 +225,9 @@ def check_supported(config, world_size: int) -> None:
         raise ConfigError(f"data-parallel adapt: pairs_per_step ({config.pairs_per_step}, the global batch) must be "
                           f">= the number of processes ({world_size})")
     if config.pose == "sfm":
-        raise ConfigError("data-parallel adapt: --pose sfm (a pose network trained jointly) runs in one process only")
-    if config.replay_images > 0:
-        raise ConfigError("data-parallel adapt: replay_images > 0 runs in one process only")
+        raise ConfigError("data-parallel adapt: --pose sfm runs in one process only: its pose network is trained "
+                          "jointly outside the data-parallel segmentation network (its pose-only pretraining and "
+                          "gradients would differ between the processes); use another --pose, or one process")
 
 
 def assign_sequences(lengths: dict[int, int], world_size: int) -> list[set[int]]:
@@ -305,9 +309,20 @@ def step_pairs(pairs: list) -> list:
     return pairs if _CURRENT is None else pairs[_CURRENT.block(len(pairs))]
 
 
+def replay_loss(replay, network: torch.nn.Module, step: int, images: int) -> torch.Tensor:
+    """The step's replay loss (`adapt.mvss.replay.Replay.loss`); data-parallel: of this rank's block of the
+    images, x world_size, so that DDP's average of the gradients is that of the loss over all of them. The
+    network (not its DDP wrapper) runs the replay forward: DDP's all-reduce hooks sit on the parameters, so
+    the replay gradient is averaged with the pair losses' in the step's one backward pass."""
+    dp = _CURRENT
+    if dp is None:
+        return replay.loss(network, step, images)
+    return dp.world_size * replay.loss(network, step, images, dp.block(images))
+
+
 def merge_record(rec: dict) -> dict:
     """The log record of the whole step: every rank's pairs in schedule order, losses averaged over the
-    trained pairs, the total as one process computes it."""
+    trained pairs (replay: over every image), the total as one process computes it."""
     dp = _CURRENT
     if dp is None:
         return rec
@@ -317,6 +332,9 @@ def merge_record(rec: dict) -> dict:
     counts = [sum(1 for p in r["pairs"] if "skipped" not in p and "matched" in p) for r in recs]
     losses: dict = {}
     for name in dict.fromkeys(n for r in recs for n in r["losses"]):
+        if name == "replay":   # each rank's share x world_size (`replay_loss`): their mean is the whole loss
+            losses[name] = float(np.mean([r["losses"][name] for r in recs if name in r["losses"]]))
+            continue
         w = [(c, r["losses"][name]) for c, r in zip(counts, recs) if name in r["losses"] and c > 0]
         if w:
             losses[name] = float(sum(c * v for c, v in w) / sum(c for c, _ in w))

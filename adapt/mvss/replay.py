@@ -9,10 +9,11 @@ never of the video adapted on. Deterministic for (seed, step).
 from __future__ import annotations
 
 import functools
+from typing import Optional
 
 import torch
 
-from adapt.losses import ucn_losses
+from adapt.losses import sample_cluster_pixels, ucn_losses
 from adapt.train_seg import TrainConfig, batch_indices, make_batch, render_samples, step_generator
 
 
@@ -32,11 +33,30 @@ class Replay:
         self.seed = seed
         self.loss_config = TrainConfig()
 
-    def loss(self, network: torch.nn.Module, step: int, images: int) -> torch.Tensor:
-        """UCN's supervised loss (intra + inter, pretraining's weights) on `images` replayed frames."""
+    def loss(self, network: torch.nn.Module, step: int, images: int, part: Optional[slice] = None) -> torch.Tensor:
+        """UCN's supervised loss (intra + inter, pretraining's weights) on `images` replayed frames.
+
+        part: a block of the step's images (a data-parallel rank's share); then the block's share of the
+        loss: the shares of blocks covering the images sum to the loss of all of them, with the same
+        augmentation and pixel draws (a zero without gradient for an empty block)."""
         c = self.loss_config
         gen = step_generator(self.seed + 7, step)
+        # the whole batch is augmented on every rank: its draws come first from gen, in image order
         batch = make_batch(self.samples, batch_indices(len(self.samples), images, self.seed, step), True, gen)
-        emb, stride = network.forward_strided(batch["rgb"], batch["xyz"])
-        intra, inter = ucn_losses(emb, batch["labels"][:, ::stride, ::stride], c.alpha, c.delta, c.max_pixels, gen)
-        return c.intra_weight * intra + c.inter_weight * inter
+        if part is None:
+            emb, stride = network.forward_strided(batch["rgb"], batch["xyz"])
+            intra, inter = ucn_losses(emb, batch["labels"][:, ::stride, ::stride], c.alpha, c.delta, c.max_pixels,
+                                      gen)
+            return c.intra_weight * intra + c.inter_weight * inter
+        if part.start >= part.stop:
+            return torch.zeros(())
+        emb, stride = network.forward_strided(batch["rgb"][part], batch["xyz"][part])
+        labels = batch["labels"][:, ::stride, ::stride]
+        for b in range(part.start):   # the pixel draws of the images before the block (they depend on labels only)
+            sample_cluster_pixels(labels[b], c.max_pixels, gen)
+        intra, inter = ucn_losses(emb, labels[part], c.alpha, c.delta, c.max_pixels, gen)
+        # ucn_losses averages over the images with a labelled pixel: weight the block's mean by its share of them
+        labelled = (labels.flatten(1) >= 0).any(dim=1)
+        n_all = int(labelled.sum())
+        share = float(labelled[part].sum()) / n_all if n_all else 0.0
+        return (c.intra_weight * intra + c.inter_weight * inter) * share

@@ -298,7 +298,7 @@ class MVSSTrainer:
             total = self.ddp.global_mean(total, emb, self)
         if self.replay is not None and total is not None:
             with timer("losses"):
-                replay = self.replay.loss(self.network, self.step_index, cfg.replay_images)
+                replay = distributed.replay_loss(self.replay, self.network, self.step_index, cfg.replay_images)
             total = total + cfg.replay_weight * replay
             losses["replay"] = float(replay.detach())
         if total is not None and total.requires_grad:
