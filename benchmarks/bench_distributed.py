@@ -4,12 +4,12 @@ the paper's 100-scene pass on 8 processes.
     OMP_NUM_THREADS=1 python benchmarks/bench_distributed.py [--scenes 2] [--frames 24] [--size 160 120]
                                                              [--steps 8] [--pairs-per-step 4] [--repeats 1]
 
-Renders the scenes once (not timed), then runs `adapt.mvss.trainer.adapt` (default recipe, ground-truth
-poses so that tracking is not part of the numbers) with the shipped pretrained network, once in one
+Renders the scenes once (not timed), then runs `adapt.mvss.trainer.adapt` (default recipe, replay of
+pretrain-domain images included; ground-truth poses so that tracking is not part of the numbers) with the shipped pretrained network, once in one
 process and once in 2 processes started as torchrun starts them (gloo, env:// on localhost), each
 process single-threaded. Timed: the optimiser steps (`MVSSTrainer.train_step`, collectives included)
 on rank 0; preparation (views, pseudo-labels: the trainer's prepare, pose and pseudo_labels stages) is
-reported apart. After training, the 2 ranks time the
+reported apart, and the rendering of the replay pool (once per process) is in neither. After training, the 2 ranks time the
 communication of one step: the gradient all-reduce (the network's parameters, float32) and the
 per-step object gathers (trained-pair counts, log record).
 
@@ -93,6 +93,7 @@ def worker(scenes_path: str, result_path: str, options: dict) -> None:
         s = res.seconds
         Path(result_path).write_text(json.dumps({
             "processes": dp.world_size if dp else 1, "pairs": res.pairs, "trained": res.trained,
+            "replay_images": cfg.replay_images,
             "train_s": sum(step_seconds), "pairs_per_s": res.pairs / sum(step_seconds),
             "train_cpu_s": sum(step_cpu), "cpu_pairs_per_s": res.pairs / sum(step_cpu),
             "prepare_s": s["prepare"] + s["pose"] + s["pseudo_labels"], "wall_s": wall, **comm,

@@ -43,13 +43,15 @@ class Replay:
         gen = step_generator(self.seed + 7, step)
         # the whole batch is augmented on every rank: its draws come first from gen, in image order
         batch = make_batch(self.samples, batch_indices(len(self.samples), images, self.seed, step), True, gen)
+        device = next(network.parameters()).device
+        batch = {k: v.to(device) for k, v in batch.items()}
         if part is None:
             emb, stride = network.forward_strided(batch["rgb"], batch["xyz"])
             intra, inter = ucn_losses(emb, batch["labels"][:, ::stride, ::stride], c.alpha, c.delta, c.max_pixels,
                                       gen)
             return c.intra_weight * intra + c.inter_weight * inter
         if part.start >= part.stop:
-            return torch.zeros(())
+            return torch.zeros((), device=device)
         emb, stride = network.forward_strided(batch["rgb"][part], batch["xyz"][part])
         labels = batch["labels"][:, ::stride, ::stride]
         for b in range(part.start):   # the pixel draws of the images before the block (they depend on labels only)
