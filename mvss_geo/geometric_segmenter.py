@@ -3,13 +3,18 @@
 1. Back-project the depth (every `stride`-th pixel) and fit the dominant plane by
    RANSAC (Open3D `segment_plane`), oriented towards the camera: the table.
 2. Keep points between `plane_dist_m` and `max_height_m` above it (the table and
-   whatever lies below it, e.g. the floor, are background).
+   whatever lies below it, e.g. the floor, are background), and, by hysteresis, lower
+   points down to `grow_sigmas` times the table's measured depth noise: these join an
+   object they are linked to (its base, the inner bottom of a bowl) but never start one.
 3. Euclidean clustering of the kept points: connected components of the pixel
    grid where 4-neighbours closer than `link_dist_m` + `link_rel` * z + `link_px` * z / fx
    in 3D are linked (the image-grid equivalent of DBSCAN, linear time), or
    Open3D DBSCAN with `method="dbscan"`.
-4. Drop clusters with fewer than `min_points` points, number the rest 1..N by
-   decreasing size and upsample (nearest) to the frame's resolution.
+4. Drop clusters with fewer than `min_points` points above `plane_dist_m`; a background
+   hole enclosed by one cluster is its concave interior when its median height is above
+   half the hysteresis threshold (a bowl), and stays background when it lies on the table
+   (the table seen through a torus). Number the clusters 1..N by decreasing size and
+   upsample (nearest) to the frame's resolution.
 
 Touching objects merge and a flat object (a book) is lost in the plane: the
 known failure modes of this reference.
@@ -21,6 +26,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -42,6 +48,7 @@ class GeometricSegmenter:
     link_rel: float = 0.01
     link_px: float = 1.5          # plus this many pixel footprints (z / fx): neighbours of low-resolution images
     min_points: int = 40
+    grow_sigmas: float = 2.5      # hysteresis threshold in robust sigmas of the table's heights (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
     seed: int = 0
@@ -75,18 +82,48 @@ class GeometricSegmenter:
             plane = self.fit_plane(xyz[valid])
         if plane is None:
             return labels
-        height = xyz @ plane[:3] + plane[3]
-        fg = valid & (height > self.plane_dist_m) & (height < self.max_height_m)
-        if fg.sum() < self.min_points:
+        height = np.where(valid, xyz @ plane[:3] + plane[3], 0.0)
+        strong = valid & (height > self.plane_dist_m) & (height < self.max_height_m)
+        if strong.sum() < self.min_points:
             return labels
+        grow = self.grow_height(height, valid)
+        fg = valid & (height > grow) & (height < self.max_height_m)
         comp = self._cluster_grid(xyz, fg, float(K[0, 0])) if self.method == "grid" else self._cluster_dbscan(xyz, fg)
-        ids, counts = np.unique(comp[comp >= 0], return_counts=True)
+        counts = np.bincount(comp[strong & (comp >= 0)], minlength=int(comp.max()) + 1)
         order = [i for i in np.argsort(-counts, kind="stable") if counts[i] >= self.min_points]
-        remap = np.zeros(int(ids.max()) + 2 if len(ids) else 1, dtype=np.int32)
-        for rank, i in enumerate(order, start=1):
-            remap[ids[i]] = rank
+        remap = np.zeros(len(counts) + 1, dtype=np.int32)
+        remap[np.array(order, dtype=np.int64)] = np.arange(1, len(order) + 1, dtype=np.int32)
         labels[comp >= 0] = remap[comp[comp >= 0]]
+        if grow < self.plane_dist_m:
+            self._fill_interiors(labels, height, valid, 0.5 * grow)
         return labels
+
+    def grow_height(self, height: np.ndarray, valid: np.ndarray) -> float:
+        """The hysteresis threshold: `grow_sigmas` robust sigmas (1.4826 x median |height|) of the
+        points on the table, at most `plane_dist_m` (a noisy far table keeps the single threshold)."""
+        on_table = np.abs(height[valid])
+        on_table = on_table[on_table <= self.plane_dist_m]
+        if self.grow_sigmas <= 0 or len(on_table) == 0:
+            return self.plane_dist_m
+        return float(min(self.plane_dist_m, self.grow_sigmas * 1.4826 * np.median(on_table)))
+
+    @staticmethod
+    def _fill_interiors(labels: np.ndarray, height: np.ndarray, valid: np.ndarray, above_m: float) -> None:
+        """In place: background holes enclosed by one segment whose median height exceeds above_m (or
+        without depth) join it."""
+        for sid, box in enumerate(ndimage.find_objects(labels), start=1):
+            if box is None:
+                continue
+            own = labels[box] == sid
+            holes, n = ndimage.label(ndimage.binary_fill_holes(own) & (labels[box] == 0))
+            if n == 0:
+                continue
+            idx = np.arange(1, n + 1)
+            hv = np.where(valid[box], height[box], np.nan)
+            med = np.asarray(ndimage.labeled_comprehension(hv, holes, idx, _finite_median, float, np.nan))
+            fill = np.isnan(med) | (med > above_m)
+            inside = fill[np.maximum(holes - 1, 0)] & (holes > 0)
+            labels[box][inside] = sid
 
     def _cluster_grid(self, xyz: np.ndarray, fg: np.ndarray, fx: float) -> np.ndarray:
         h, w = fg.shape
@@ -131,3 +168,8 @@ class GeometricSegmenter:
         rows = np.minimum(np.arange(frame.height) // s, small.shape[0] - 1)
         cols = np.minimum(np.arange(frame.width) // s, small.shape[1] - 1)
         return small[rows[:, None], cols[None, :]].astype(np.int32)
+
+
+def _finite_median(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if len(finite) else float("nan")

@@ -243,7 +243,8 @@ def test_geometric_and_oracle_pseudo_labels(scene, pretrained, tmp_path):
     batch = frames_to_batch([scene.frames[0]], SIZE)
     lab = geometric_pseudo_labels(batch["xyz"][0, 2].numpy(), batch["K"][0])
     assert lab.shape == (SIZE[1], SIZE[0]) and lab.max() >= 1      # the rendered objects stand on the table
-    assert set(lab[batch["valid"][0].numpy() == 0].tolist()) <= {0}  # no depth, no object
+    no_depth = lab[batch["valid"][0].numpy() == 0]
+    assert (no_depth != 0).all() and (no_depth == -1).mean() > 0.5  # no depth: ignored, unless inside an object
     cfg = AdaptConfig(**{**FAST, "pseudo_labels": "geometric"}, steps=2)
     assert adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "geo").trained >= 1
     assert adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="oracle"),

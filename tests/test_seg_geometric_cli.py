@@ -16,6 +16,35 @@ def test_geometric_segmenter_finds_the_boxes():
     assert segmentation_prf(f.labels, lab).overlap_f > 0.95
 
 
+def _top_down(height: np.ndarray, noise_m: float = 0.001, seed: int = 0) -> RGBDFrame:
+    """A camera 0.7 m straight above a table: depth = 0.7 - height (+ Gaussian noise)."""
+    h, w = height.shape
+    depth = 0.7 - height + np.random.default_rng(seed).normal(0, noise_m, height.shape)
+    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    return RGBDFrame(rgb=np.zeros((h, w, 3), np.uint8), depth_m=depth.astype(np.float32), K=K)
+
+
+def test_geometric_segmenter_hysteresis_and_concave_interiors():
+    yy, xx = np.mgrid[:80, :120]
+    height = np.zeros((80, 120))
+    r_bowl = np.hypot(yy - 40, xx - 30)
+    height[r_bowl < 16] = 0.002                       # a bowl's inner bottom, within the table's noise band
+    height[(r_bowl >= 12) & (r_bowl < 16)] = 0.05     # its wall
+    r_torus = np.hypot(yy - 40, xx - 90)
+    height[(r_torus >= 8) & (r_torus < 14)] = 0.03    # a torus: the table shows through its hole
+    height[(r_torus >= 14) & (r_torus < 16)] = 0.007  # its low outer flank, attached by hysteresis
+    height[5:10, 55:65] = 0.007                       # a low patch attached to nothing: table
+    lab = GeometricSegmenter(stride=1, min_points=10).segment(_top_down(height))
+    bowl, torus = lab[40, 30 - 14], lab[40, 90 + 11]
+    assert bowl > 0 and torus > 0 and bowl != torus
+    assert (lab[r_bowl < 10] == bowl).mean() > 0.95   # the bowl's interior joined it
+    assert (lab[r_torus < 6] == 0).all()              # the torus hole stayed table
+    assert (lab[(r_torus >= 14.5) & (r_torus < 15.5)] == torus).mean() > 0.9
+    assert (lab[5:10, 55:65] == 0).all()
+    off = GeometricSegmenter(stride=1, min_points=10, grow_sigmas=0).segment(_top_down(height))
+    assert (off[(r_torus >= 14.5) & (r_torus < 15.5)] == 0).mean() > 0.9  # a single threshold loses the flank
+
+
 @pytest.mark.parametrize("case", ["empty_table", "no_depth", "single_object"])
 def test_geometric_segmenter_bad_inputs(case):
     boxes = {"empty_table": (), "no_depth": (), "single_object": ((20, 40, 10, 30),)}[case]

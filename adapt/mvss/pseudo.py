@@ -18,7 +18,10 @@ from mvss_geo.geometry import backproject
 
 def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
                             min_points_at_320x240: int = 40) -> np.ndarray:
-    """H x W pseudo-labels (0 background, 1..N) of one view at the depth image's own resolution."""
+    """H x W pseudo-labels of one view at the depth image's own resolution: 0 background, 1..N objects,
+    -1 (ignored) where there is no depth and no segment encloses the pixel: without depth, geometry says
+    nothing (depth drops out most at object edges, and a pixel taught as background there shrinks the
+    network's objects)."""
     h, w = depth_m.shape
     min_points = max(5, int(round(min_points_at_320x240 * h * w / (320 * 240))))
     seg = GeometricSegmenter(stride=1, min_points=min_points, seed=seed)
@@ -27,8 +30,10 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
     # so a resumed adaptation repeats the uninterrupted one
     plane = fit_plane(backproject(depth, K)[depth > 0], seg.plane_dist_m, seed=seed)
     if plane is None:
-        return np.zeros(depth.shape, dtype=np.int64)
-    return seg.segment_small(depth, np.asarray(K, dtype=np.float64), plane=plane).astype(np.int64)
+        return np.where(depth > 0, 0, -1).astype(np.int64)
+    labels = seg.segment_small(depth, np.asarray(K, dtype=np.float64), plane=plane).astype(np.int64)
+    labels[(labels == 0) & (depth <= 0)] = -1
+    return labels
 
 
 def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
