@@ -363,22 +363,30 @@ def tune_clustering(segmenter, frames: Iterable[RGBDFrame], grid: Optional[list[
     network, adaptation scenes for the supervised one), never the evaluation split.
     Returns (best options dict, [(options, overlap F, boundary F)] for the whole grid).
     """
-    from adapt.clustering import mean_shift_cluster
     from adapt.preprocess import frames_to_batch
-    from mvss_geo.metrics import segmentation_prf
 
-    grid = grid or TUNE_GRID
-    cached = []
+    items = []
     for f in frames:
         b = frames_to_batch([f], segmenter.size)
-        cached.append((f, segmenter.embed_tensors(b["rgb"], b["xyz"])[0], b["valid"][0]))
-    if not cached:
+        items.append((f.labels, segmenter.embed_tensors(b["rgb"], b["xyz"])[0], b["valid"][0]))
+    if not items:
         raise DataError("tune_clustering: no validation frames")
+    return choose_clustering(segmenter.clustering.to_dict(), items, grid)
+
+
+def choose_clustering(base: dict, items: list, grid: Optional[list[dict]] = None) -> tuple[dict, list]:
+    """The options of `grid` (over `base`) whose mean-shift clusters of the embeddings best match reference
+    labels, by mean Overlap F (ties: the earlier option). items: (labels H x W, embeddings C x h x w, valid
+    h x w); clusters are resized to the labels' size. Returns (best options, [(options, overlap F,
+    boundary F)] for the whole grid)."""
+    from adapt.clustering import mean_shift_cluster
+    from mvss_geo.metrics import segmentation_prf
+
     table = []
-    for opts in grid:
-        full = {**segmenter.clustering.to_dict(), **opts}
-        scores = [segmentation_prf(f.labels, resize_nearest(mean_shift_cluster(e, v, **full).numpy().astype(np.int32),
-                                                             (f.width, f.height))) for f, e, v in cached]
+    for opts in grid or TUNE_GRID:
+        full = {**base, **opts}
+        scores = [segmentation_prf(lab, resize_nearest(mean_shift_cluster(e, v, **full).numpy().astype(np.int32),
+                                                       (lab.shape[1], lab.shape[0]))) for lab, e, v in items]
         table.append((full, float(np.mean([s.overlap_f for s in scores])),
                       float(np.mean([s.boundary_f for s in scores]))))
         log.info("clustering %s: Overlap F %.3f, Boundary F %.3f", opts, table[-1][1], table[-1][2])

@@ -337,3 +337,22 @@ def test_fused_pseudo_labels_are_consistent_across_views_and_saved(scene, pretra
     assert (tmp_path / "two" / "pseudo_labels_round1.npz").is_file()
     with pytest.raises(ConfigError, match="fused_segments"):
         AdaptConfig(fused_segments="all")
+
+
+def test_clustering_tuned_on_the_pseudo_labels(scene, pretrained, tmp_path):
+    from adapt.checkpoint import load_segmenter
+    from adapt.train_seg import TUNE_GRID
+
+    seg = _segmenter(pretrained)
+    before = seg.clustering.to_dict()
+    cfg = AdaptConfig(**{**FAST, "pseudo_labels": "oracle"}, steps=2)
+    res = adapt([scene], seg, cfg, out_dir=tmp_path / "tuned")
+    assert res.clustering == seg.clustering.to_dict() and 0 < res.clustering_agreement <= 1
+    assert {k: res.clustering[k] for k in TUNE_GRID[0]} in TUNE_GRID
+    assert {k: v for k, v in res.clustering.items() if k not in TUNE_GRID[0]} == \
+        {k: v for k, v in before.items() if k not in TUNE_GRID[0]}
+    assert json.loads((tmp_path / "tuned" / "summary.json").read_text())["clustering"] == res.clustering
+    assert load_segmenter(tmp_path / "tuned" / "checkpoint.pt").clustering.to_dict() == res.clustering
+    seg = _segmenter(pretrained)
+    res = adapt([scene], seg, cfg.replace(tune_clustering=False), out_dir=tmp_path / "kept")
+    assert res.clustering is None and seg.clustering.to_dict() == before

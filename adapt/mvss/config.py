@@ -19,7 +19,7 @@ TEACHERS = ("frozen", "ema", "student")
 PAPER_OVERRIDES = {
     "schedule": "paper", "pairs_per_step": 1, "epochs": 1.0, "steps": None, "warmup_steps": 0,
     "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network", "w_inter": 0.0,
-    "replay_images": 0,
+    "replay_images": 0, "tune_clustering": False,
     "dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
 }
 
@@ -77,6 +77,9 @@ class AdaptConfig:
     dense_background_anchors: bool = True   # background is an anchor segment of L_dense (published code; paper: no)
     intra_alpha: float = 0.02
     intra_pixels: int = 1000
+    # --- after training: the adapted network's mean-shift options (kappa, merge distance, valid-depth share;
+    # adapt.train_seg.TUNE_GRID) chosen by agreement with the cached pseudo-labels of the video's views
+    tune_clustering: bool = True
     # --- replay against forgetting (adapt.mvss.replay): labelled pretrain-domain images, never the video's
     replay_images: int = 4             # pretrain-domain images trained with their labels in every step (0: off)
     replay_weight: float = 1.0         # weight of their (pretraining) loss against the MVSS losses

@@ -48,7 +48,7 @@ from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs
 from adapt.mvss.poses import PairPoses, build_pair_poses
 from adapt.mvss.pseudo import plane_share
 from adapt.mvss.views import View, prepare_views
-from adapt.segmenter import Segmenter
+from adapt.segmenter import ClusterOptions, Segmenter
 from mvss_geo.association import associate
 from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.frame import RGBDSequence
@@ -61,6 +61,8 @@ CHECKPOINT = "checkpoint.pt"
 RUN_LOG = "log.jsonl"
 #: pairs over which the pseudo-label object count is averaged (start, and running), and the share of the
 #: start's count below which a collapse is reported
+#: views (spread over the video) the clustering options are tuned on after training
+TUNE_VIEWS = 64
 OBJECTS_WINDOW = 100
 COLLAPSE_RATIO = 0.5
 
@@ -89,6 +91,8 @@ class AdaptResult:
     out_dir: Optional[Path] = None
     trajectories: dict = field(default_factory=dict)
     poses: Optional[PairPoses] = None
+    clustering: Optional[dict] = None           # the tuned mean-shift options (tune_clustering), else None
+    clustering_agreement: Optional[float] = None  # their mean Overlap F against the pseudo-labels
 
     @property
     def pairs_per_second(self) -> float:
@@ -105,6 +109,7 @@ class AdaptResult:
             "seconds_by_stage": self.seconds, "wall_seconds": self.wall_seconds,
             "pairs_per_second": self.pairs_per_second, "peak_rss_mb": self.peak_rss_mb,
             "out_dir": str(self.out_dir) if self.out_dir else None,
+            "clustering": self.clustering, "clustering_agreement": self.clustering_agreement,
         }
 
     _COUNTERS = ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total",
@@ -411,6 +416,32 @@ class MVSSTrainer:
             losses["pose"] = float(pose.detach())
         return total, losses
 
+    @torch.no_grad()
+    def tune_clustering(self, base: dict, max_views: int = TUNE_VIEWS) -> Optional[tuple[dict, float]]:
+        """The mean-shift options (adapt.train_seg.TUNE_GRID over `base`) whose clusters of the adapted
+        network agree best (mean Overlap F) with the cached pseudo-labels of up to `max_views` views spread
+        over the video; None without cached pseudo-labels. The network decides how it embeds the target,
+        the pseudo-labels (label-free) decide how those embeddings are cut into objects."""
+        from adapt.train_seg import choose_clustering
+
+        keys = [k for k in sorted(self.cached_labels) if (self.cached_labels[k] > 0).any()]
+        if not keys:
+            return None
+        keys = [keys[i] for i in np.unique(np.linspace(0, len(keys) - 1, min(max_views, len(keys))).astype(int))]
+        was_training = self.network.training
+        self.network.eval()
+        try:
+            items = []
+            for s in range(0, len(keys), 8):
+                ks = keys[s:s + 8]
+                emb = self.network(torch.stack([self.views[k].rgb for k in ks]),
+                                   torch.stack([self.views[k].xyz for k in ks])).cpu()
+                items += [(self.cached_labels[k], emb[j], self.views[k].valid.cpu()) for j, k in enumerate(ks)]
+        finally:
+            self.network.train(was_training)
+        best, table = choose_clustering(base, items)
+        return best, max(t[1] for t in table)
+
     # -------------------------------------------------------- resume state
     def training_state(self, done: bool = False) -> dict:
         r = self.result
@@ -489,6 +520,7 @@ def adapt(
     if device is not None:
         segmenter.network.to(device)
     trainer = MVSSTrainer(segmenter, config)
+    base_clustering = segmenter.clustering.to_dict()   # tuning starts from the given options, also on resume
     t_start = time.perf_counter()
     writer = distributed.is_writer()
     if out_dir is not None:
@@ -541,6 +573,15 @@ def adapt(
     if bar is not None:
         bar.close()
     finished = trainer.step_index >= len(plan)
+    if finished and config.tune_clustering:
+        tuned = trainer.tune_clustering(base_clustering)
+        if tuned is None:
+            log.warning("adapt: tune_clustering: no cached pseudo-labels with an object (source %r, teacher %r); "
+                        "the clustering options stay as they were", config.pseudo_labels, config.teacher)
+        else:
+            segmenter.clustering = ClusterOptions.from_dict(tuned[0])
+            trainer.result.clustering, trainer.result.clustering_agreement = tuned
+            log.info("adapt: clustering options tuned on the pseudo-labels: %s (Overlap F %.3f)", *tuned)
     save(finished)
     res = distributed.merged_result(trainer.result)
     res.wall_seconds = wall_before + time.perf_counter() - t_start
