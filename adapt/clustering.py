@@ -134,3 +134,21 @@ def relabel_clusters(
         new_id[i] = rank
     out[ok] = new_id[inverse]
     return out
+
+
+def drop_low_valid(labels: torch.Tensor, valid: torch.Tensor, min_valid_fraction: float) -> torch.Tensor:
+    """Objects (labels >= 1) of `mean_shift_cluster(..., min_valid_fraction=0)` whose share of valid-depth
+    pixels is below `min_valid_fraction` -> 0, the rest renumbered 1..N by size: the same labels as
+    clustering with `min_valid_fraction` directly, without shifting the seeds again."""
+    flat, ok = labels.reshape(-1), labels.reshape(-1) > 0
+    out = torch.zeros_like(flat)
+    if not bool(ok.any()):
+        return out.reshape(labels.shape)
+    ids, inverse, counts = torch.unique(flat[ok], return_inverse=True, return_counts=True)
+    valid_counts = torch.zeros(len(ids), dtype=torch.long).index_add_(0, inverse, valid.reshape(-1)[ok].long())
+    keep = valid_counts.float() / counts.float() >= min_valid_fraction
+    order = sorted(torch.nonzero(keep).squeeze(1).tolist(), key=lambda i: (-int(counts[i]), int(ids[i])))
+    new_id = torch.zeros(len(ids), dtype=torch.long)
+    new_id[order] = torch.arange(1, len(order) + 1)
+    out[ok] = new_id[inverse]
+    return out.reshape(labels.shape)

@@ -379,14 +379,19 @@ def choose_clustering(base: dict, items: list, grid: Optional[list[dict]] = None
     labels, by mean Overlap F (ties: the earlier option). items: (labels H x W, embeddings C x h x w, valid
     h x w); clusters are resized to the labels' size. Returns (best options, [(options, overlap F,
     boundary F)] for the whole grid)."""
-    from adapt.clustering import mean_shift_cluster
+    from adapt.clustering import drop_low_valid, mean_shift_cluster
     from mvss_geo.metrics import segmentation_prf
 
-    table = []
+    table, shifted = [], {}
     for opts in grid or TUNE_GRID:
         full = {**base, **opts}
-        scores = [segmentation_prf(lab, resize_nearest(mean_shift_cluster(e, v, **full).numpy().astype(np.int32),
-                                                       (lab.shape[1], lab.shape[0]))) for lab, e, v in items]
+        # the valid-depth share only filters the clusters: shift the seeds once per other option set
+        key = tuple(sorted((k, v) for k, v in full.items() if k != "min_valid_fraction"))
+        if key not in shifted:
+            shifted[key] = [mean_shift_cluster(e, v, **{**full, "min_valid_fraction": 0.0}) for _, e, v in items]
+        scores = [segmentation_prf(lab, resize_nearest(drop_low_valid(c, v, full["min_valid_fraction"]).numpy()
+                                                       .astype(np.int32), (lab.shape[1], lab.shape[0])))
+                  for c, (lab, _, v) in zip(shifted[key], items)]
         table.append((full, float(np.mean([s.overlap_f for s in scores])),
                       float(np.mean([s.boundary_f for s in scores]))))
         log.info("clustering %s: Overlap F %.3f, Boundary F %.3f", opts, table[-1][1], table[-1][2])

@@ -102,3 +102,21 @@ def test_seed_helpers():
     assert sorted(set(X[idx].argmax(1).tolist())) == [0, 1, 2]
     Z = F.normalize(torch.tensor([[1.0, 0.0], [1.0, 0.01], [0.0, 1.0]]), dim=1)
     assert merge_seeds(Z, 0.04).tolist() == [0, 0, 1]
+
+
+def test_drop_low_valid_equals_clustering_with_the_valid_share():
+    from adapt.clustering import drop_low_valid, mean_shift_cluster
+
+    gen = torch.Generator().manual_seed(0)
+    dropped = 0
+    for t in range(10):
+        centres = torch.nn.functional.normalize(torch.randn(5, 4, generator=gen), dim=1)
+        blocks = torch.randint(0, 5, (6, 8), generator=gen).repeat_interleave(3, 0).repeat_interleave(3, 1)
+        emb = centres[blocks].permute(2, 0, 1) + 0.05 * torch.randn(4, 18, 24, generator=gen)
+        valid = torch.rand(18, 24, generator=gen) > 0.25 * (blocks % 3)
+        raw = mean_shift_cluster(emb, valid, kappa=20, min_valid_fraction=0.0, min_pixels=3, seed=t)
+        for share in (0.5, 0.8):
+            direct = mean_shift_cluster(emb, valid, kappa=20, min_valid_fraction=share, min_pixels=3, seed=t)
+            assert torch.equal(drop_low_valid(raw, valid, share), direct)
+            dropped += int(raw.max() - direct.max())
+    assert dropped > 0  # the filter acted
