@@ -37,6 +37,14 @@ def heldout_scenes(out: Path, seed: int, scenes: int, frames: int, size: tuple[i
     return [root / "scenes" / f"scene_{i:04d}" / "kinect" for i in ids]
 
 
+def add_scene_arguments(p: argparse.ArgumentParser, seeds: str) -> None:
+    """--seeds, --scenes, --frames, --size: which held-out scenes `heldout_scenes` renders."""
+    p.add_argument("--seeds", default=seeds, help="comma-separated generator seeds")
+    p.add_argument("--scenes", type=int, default=4, help="held-out scenes per seed (ids 100, 101, ...)")
+    p.add_argument("--frames", type=int, default=96)
+    p.add_argument("--size", default="320x240", help="render size WxH")
+
+
 def summarise(rows: Sequence[dict], labels: Sequence[str], reference: Optional[str] = "constvel") -> str:
     """Markdown: one line per scene (ATE cm per backend), then mean, median and the ratio to `reference`."""
     head = "| seed / scene | " + " | ".join(labels) + " |"
@@ -58,10 +66,7 @@ def summarise(rows: Sequence[dict], labels: Sequence[str], reference: Optional[s
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated generator seeds")
-    p.add_argument("--scenes", type=int, default=4, help="held-out scenes per seed (ids 100, 101, ...)")
-    p.add_argument("--frames", type=int, default=96)
-    p.add_argument("--size", default="320x240", help="render size WxH")
+    add_scene_arguments(p, seeds="0,1,2")
     p.add_argument("--backends", default=DEFAULT_BACKENDS, help="backend specs as `odometry compare --backends`")
     p.add_argument("--out", default="runs/bench_sfm_heldout", help="output folder (scenes, results.json, table.md)")
     args = p.parse_args(argv)

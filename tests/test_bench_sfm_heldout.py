@@ -1,8 +1,11 @@
-"""benchmarks/bench_sfm_heldout.py: renders the held-out scenes, runs the backends, tabulates the ATE."""
+"""benchmarks/bench_sfm_heldout.py: renders the held-out scenes, runs the backends, tabulates the ATE; and
+benchmarks/bench_sfm_pair_gap.py, which scores the pairs the adaptation asks for."""
 import importlib.util
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,3 +36,15 @@ def test_small_run_writes_scenes_table_and_json(tmp_path):
     assert len(rows) == 1 and set(rows[0]["ate_cm"]) == {"constvel", "identity"}
     assert rows[0]["ate_cm"]["identity"] > rows[0]["ate_cm"]["constvel"]  # a moving camera: identity is worse
     assert "| median |" in (tmp_path / "table.md").read_text()
+
+
+def test_pair_gap_bench_scores_pairs_of_the_self_trained_source(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_sfm_pair_gap", ROOT / "benchmarks" / "bench_sfm_pair_gap.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--seeds", "0", "--scenes", "1", "--frames", "8", "--size", "64x48", "--steps", "1",
+                       "--gap", "3", "--weights", str(ROOT / "adapt/weights/pose_synth_target.pt"),
+                       "--options", "size=64x48,self_train_max_gap=2;size=64x48", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "results.json").read_text())["rows"]
+    assert [r["options"] for r in rows] == ["size=64x48,self_train_max_gap=2", "size=64x48"]
+    assert all(0 < r["pair_t_cm"] < 100 and np.isfinite(r["ate_cm"]) for r in rows)

@@ -175,6 +175,7 @@ def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
     cfg = AdaptConfig(**{**FAST, "pose": "sfm"}, pose_options={"size": [64, 48]}, steps=2)
     res = adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path)
     assert all("pose" in r["losses"] for r in read_log(tmp_path / "log.jsonl"))
+    assert res.poses.pair_gap == cfg.gap  # the self-training (none here) would cover the pairs' gap
     fresh = type(res.poses)(options={"size": [64, 48]})  # same seed: the untrained network
     assert any(not torch.equal(a, b) for a, b in zip(res.poses.net.state_dict().values(),
                                                      fresh.net.state_dict().values()))
@@ -192,14 +193,16 @@ def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(sc
                       loss=PoseLossConfig(photometric="ssim", use_exp=False, auto_mask=True))
     save_checkpoint(tmp_path / "full.pt", net, config=cfg.to_dict())
     export_pose_weights(tmp_path / "full.pt", tmp_path / "small.pt")
-    prov = SfMPairPoses(options={"weights": str(tmp_path / "small.pt")})
+    prov = SfMPairPoses(options={"weights": str(tmp_path / "small.pt"), "self_train_steps": 2})
     assert prov.source.size == (64, 48)
-    assert (prov.loss_cfg.photometric, prov.loss_cfg.use_exp, prov.loss_cfg.auto_mask) == ("ssim", False, True)
+    loss_cfg = prov.source.loss_config
+    assert (loss_cfg.photometric, loss_cfg.use_exp, loss_cfg.auto_mask) == ("ssim", False, True)
     loss = prov.pose_loss(scene.frames[0], scene.frames[2])
     assert torch.isfinite(loss) and loss.requires_grad
     start = {k: v.clone() for k, v in prov.net.state_dict().items()}
-    prov.pretrain_steps = 2
+    params = prov.parameters()
     prov.prepare(0, scene)
+    assert all(a is b for a, b in zip(params, prov.parameters()))  # trained in place: the optimiser's tensors
     diffs = [float((prov.net.state_dict()[k] - start[k]).abs().max()) for k in start if start[k].is_floating_point()]
     assert 0 < max(diffs) < 0.05
 

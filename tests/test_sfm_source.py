@@ -19,8 +19,90 @@ def test_registry_finds_sfm_and_baselines_by_entry_point(tmp_path):
     path = save_checkpoint(tmp_path / "w.pt", PoseExpNet(), config={"size": [64, 48]})
     src = registry.create("sfm", weights=str(path))
     assert isinstance(src, SfMPoseSource) and src.size == (64, 48)
-    with pytest.raises(ConfigError):
-        registry.create("sfm")  # neither weights nor net
+    with pytest.raises(ConfigError, match="weights"):
+        registry.create("sfm")  # neither weights nor net nor self-training: nothing would train the network
+    fresh = registry.create("sfm", self_train_steps=1, size=[64, 48])  # a fresh network, trained on the sequence
+    assert fresh.net.output_exp and fresh.size == (64, 48)
+
+
+#: every SfMConfig option, none at its default
+ALL_OPTIONS = {"size": "32x24", "max_translation_m": 0.1, "max_rotation_rad": 0.2, "keyframe_stride": 2,
+               "batch_size": 4, "refine_steps": 1, "refine_lr": 1e-3, "self_train_steps": 1, "self_train_lr": 1e-4,
+               "self_train_max_gap": 2, "photometric": "ssim", "seed": 3, "threads": 1}
+
+
+def test_odometry_and_adaptation_take_one_option_set(tmp_path):
+    """`odometry run --backend sfm -o` and `mvss adapt --pose sfm -o` build the same source from the same
+    names, with SfMConfig's defaults (the checkpoint's size, loss and keyframe stride where it has them)."""
+    from adapt.mvss.poses import build_pair_poses
+    from adapt.pose.config import SfMConfig
+
+    path = save_checkpoint(tmp_path / "w.pt", PoseExpNet(output_exp=False),
+                           config={"size": [64, 48], "track": {"keyframe_stride": 3}})
+    options = {"weights": str(path), **ALL_OPTIONS}
+    assert sorted(options) == sorted(SfMConfig.option_names())
+    assert set(SfMConfig.option_names()) <= set(registry.backend_options("sfm"))
+    for src in (registry.create("sfm", **options), build_pair_poses("sfm", options=options).source):
+        assert src.config == SfMConfig(**options) and src.config.size == (32, 24)
+        assert (src.size, src.keyframe_stride, src.loss_config.photometric) == ((32, 24), 2, "ssim")
+    odometry, adapted = registry.create("sfm", weights=str(path)), build_pair_poses("sfm", options={"weights": str(path)})
+    for src in (odometry, adapted.source):
+        assert src.config == SfMConfig(weights=str(path))
+        assert (src.size, src.loss_config.photometric) == ((64, 48), "l1")
+    # the checkpoint recommends its keyframe stride for itself; the adaptation tracks the adapted network at 8
+    assert (odometry.keyframe_stride, adapted.source.keyframe_stride) == (3, 8)
+
+
+def test_an_unknown_sfm_option_is_an_error_naming_it(tmp_path, capsys):
+    """Both entry points, and the three command lines, stop on an option the source does not take."""
+    import argparse
+
+    from adapt.cli.adapt import add_adapt_options, config_from_args
+    from adapt.cli.compare import add_arguments, build_config
+    from adapt.mvss.poses import build_pair_poses
+    from odometry.cli import main as odometry_main
+
+    path = str(save_checkpoint(tmp_path / "w.pt", PoseExpNet(output_exp=False)))
+    with pytest.raises(ConfigError, match="pretrain_steps.*self_train_steps"):  # the closest name is suggested
+        build_pair_poses("sfm", options={"weights": path, "pretrain_steps": 5})
+    with pytest.raises(ConfigError, match="pretrain_steps"):
+        registry.create("sfm", weights=path, pretrain_steps=5)
+    p = argparse.ArgumentParser()
+    add_adapt_options(p)
+    assert config_from_args(p.parse_args(["--pose", "sfm", "-o", "self_train_steps=5"])).pose_options == {
+        "self_train_steps": 5}
+    with pytest.raises(ConfigError, match="pretrain_steps"):
+        config_from_args(p.parse_args(["--pose", "sfm", "-o", "pretrain_steps=5"]))
+    c = argparse.ArgumentParser()
+    add_arguments(c)
+    assert build_config(c.parse_args(["--out", "x", "-o", "sfm:self_train_steps=5"])).pose_options == {
+        "sfm": {"self_train_steps": 5}}
+    with pytest.raises(ConfigError, match="pretrain_steps"):
+        build_config(c.parse_args(["--out", "x", "-o", "sfm:pretrain_steps=5"]))
+    assert odometry_main(["run", str(tmp_path / "no-sequence"), "--backend", "sfm", "-o", f"weights={path}",
+                          "-o", "pretrain_steps=5", "--out", str(tmp_path / "t.txt"), "--no-progress"]) != 0
+    assert "pretrain_steps" in capsys.readouterr().err   # stopped on the option, before reading the sequence
+
+
+def test_self_training_covers_the_gap_the_pairs_are_asked_at(tmp_path):
+    """The self-training's largest gap: the option, else the checkpoint's, widened to `pair_gap` (the
+    adaptation's pairs, which a network estimates poorly beyond its training gaps)."""
+    path = str(save_checkpoint(tmp_path / "w.pt", PoseExpNet(output_exp=False), config={"max_gap": 4}))
+    src = registry.create("sfm", weights=path, self_train_steps=1)
+    assert src.self_train_max_gap() == 4
+    src.pair_gap = 10
+    assert src.self_train_max_gap() == 10
+    assert registry.create("sfm", weights=path, self_train_steps=1, self_train_max_gap=3).self_train_max_gap() == 3
+
+
+def test_bad_sfm_option_values_are_errors():
+    from adapt.pose.config import SfMConfig
+
+    for bad in ({"size": "64"}, {"keyframe_stride": 0}, {"self_train_steps": -1}, {"photometric": "l2"},
+                {"batch_size": "many"}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            SfMConfig.from_options(bad)
+    assert SfMConfig(size=[64, 48]).size == SfMConfig(size="64x48").size == (64, 48)
 
 
 def test_forward_backward_flags_an_inconsistent_pair():

@@ -44,10 +44,10 @@ def test_compare_plans_the_sweep_rows_and_places_them_by_ate():
     from adapt.mvss.report import f_vs_ate_rows
 
     cfg = CompareConfig(poses=("gt", "posegraph", "sfm"), ate_sweep=(1.0, 5.0),
-                        pose_options={"sfm": {"pretrain_steps": 5}})
+                        pose_options={"sfm": {"self_train_steps": 5}})
     plan = dict(row_plan(cfg))
     assert plan["mvss-gt-ate1cm"]["pose_options"] == {"ate_m": 0.01, "seed": 0}
-    assert plan["mvss-gt-ate5cm"]["pose"] == "gt" and plan["mvss-sfm"]["pose_options"] == {"pretrain_steps": 5}
+    assert plan["mvss-gt-ate5cm"]["pose"] == "gt" and plan["mvss-sfm"]["pose_options"] == {"self_train_steps": 5}
     f = {"overlap_f": 50.0, "boundary_f": 20.0}
     rows = [{"name": n, "ate_m": a, "adapted_scenes": f, "heldout_scenes": f}
             for n, a in (("mvss-gt-ate5cm", 0.05), ("mvss-gt", 0.0), ("mvss-posegraph", 0.001),

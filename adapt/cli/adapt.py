@@ -20,8 +20,9 @@ def add_adapt_options(p: argparse.ArgumentParser) -> None:
                         "re-registration")
     g.add_argument("-o", "--pose-option", action="append", default=[], metavar="KEY=VALUE",
                    help="option of the pose source (AdaptConfig.pose_options), repeatable; values parsed as JSON "
-                        "(int, float, true/false, lists), else text, as `odometry run -o`. E.g. --pose sfm "
-                        "-o weights=pose.pt -o pretrain_steps=300; an unknown key is an error naming it")
+                        "(int, float, true/false, lists), else text; the same names as `odometry run --backend NAME "
+                        "-o`. E.g. --pose sfm -o weights=pose.pt -o self_train_steps=300 (docs/sfm.md); an unknown "
+                        "key is an error naming it")
     g.add_argument("--schedule", choices=("shuffled", "paper"), default=None,
                    help="shuffled (default): the pairs of all sequences reshuffled every epoch, --pairs-per-step "
                         "pairs per step, warm-up + cosine learning rate, frozen teacher; paper: the paper's single "
@@ -78,12 +79,22 @@ def config_from_args(args: argparse.Namespace, **extra):
         from mvss_geo.command_line import parse_key_values
 
         kw["pose_options"] = parse_key_values(args.pose_option, "--pose-option")
+        check_pose_options(kw.get("pose") or AdaptConfig.pose, kw["pose_options"])
     if getattr(args, "adapt_option", None):
         from mvss_geo.command_line import parse_key_values
 
         kw.update(parse_key_values(args.adapt_option, "--adapt-option"))
     kw.update(extra)
     return AdaptConfig.from_dict({**AdaptConfig().to_dict(), **kw})
+
+
+def check_pose_options(pose: str, options: dict) -> None:
+    """A ConfigError naming any option pose source `pose` does not take, before any work starts (the
+    ground-truth source's own options are checked when it is built)."""
+    if pose != "gt" and options:
+        from odometry.registry import check_options
+
+        check_options(pose, options)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -5,6 +5,7 @@ import argparse
 import shlex
 import sys
 
+from adapt.cli.adapt import check_pose_options
 from mvss_geo.command_line import positive_int
 
 OUTPUTS = {"out": "folder"}
@@ -33,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                  "e.g. gt,posegraph,rgbd,kiss,sfm)")
     p.add_argument("-o", "--pose-option", action="append", default=[], metavar="POSE:KEY=VALUE",
                    help="an option of one pose source's rows (JSON value), repeatable, e.g. "
-                        "-o sfm:weights=adapt/weights/pose_synth_target.pt -o sfm:pretrain_steps=200")
+                        "-o sfm:weights=adapt/weights/pose_synth_target.pt -o sfm:self_train_steps=200 (the names of `odometry run --backend NAME -o`)")
     p.add_argument("--ate-sweep", default=None, metavar="CM,CM,...",
                    help="pose-error sweep: MVSS rows adapted with ground-truth poses plus drift and noise of these "
                         "ATE levels (cm), e.g. 0.5,1,2,5,10; f_vs_ate.png plots F against ATE with every pose "
@@ -95,8 +96,10 @@ def build_config(args: argparse.Namespace):
         for item in args.pose_option:
             pose, sep, kv = item.partition(":")
             if not sep or "=" not in kv:
-                raise ConfigError(f"--pose-option {item!r}: expected POSE:KEY=VALUE, e.g. sfm:pretrain_steps=200")
+                raise ConfigError(f"--pose-option {item!r}: expected POSE:KEY=VALUE, e.g. sfm:self_train_steps=200")
             per_pose.setdefault(pose.strip(), {}).update(parse_key_values([kv], "--pose-option"))
+        for pose, options in per_pose.items():
+            check_pose_options(pose, options)
         kw["pose_options"] = per_pose
     if args.ate_sweep:
         kw["ate_sweep"] = tuple(float(x) for x in args.ate_sweep.split(",") if x.strip())

@@ -11,7 +11,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dst", help="inference copy to write (no optimiser state, no mask decoder)")
     p.add_argument("--note", default="", help="stored in the copy's config, e.g. the command that trained it")
     p.add_argument("--keyframe-stride", type=int, default=None,
-                   help="default keyframe stride of `odometry run --backend sfm` stored in the copy")
+                   help="default keyframe_stride of the sfm pose source (odometry and --pose sfm) stored in the copy")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -155,6 +155,8 @@ class MVSSTrainer:
         if hasattr(self.poses, "max_translation_m"):
             self.poses.max_translation_m = config.fb_max_translation_m
             self.poses.max_rotation_rad = config.fb_max_rotation_rad
+        if hasattr(self.poses, "pair_gap"):  # a self-training pose network trains on gaps up to the pairs'
+            self.poses.pair_gap = config.gap
         groups = [{"params": [p for p in self.network.parameters() if p.requires_grad], "lr": config.lr}]
         pose_params = list(self.poses.parameters())
         if pose_params:

@@ -5,7 +5,8 @@ Public API (imported lazily, so `adapt.pose.baselines` stays torch-free):
     PoseLossConfig, PoseLossOutput, pose_loss, photometric_loss, explainability_loss   (losses)
     prepare_frame, pair_batch, frame_pair_batch (data)
     PoseTrainConfig, train_pose, continue_training, checkpoint_loss_config   (train)
-    save_checkpoint, load_checkpoint, load_pose_network (checkpoint)
+    SfMConfig                                   (the options of the `sfm` pose source, torch-free)
+    save_checkpoint, load_checkpoint, load_pose_network, export_pose_weights (checkpoint)
     SfMPoseSource, refine_pose_vectors          (source, test-time refinement)
 """
 from __future__ import annotations
@@ -17,9 +18,10 @@ _EXPORTS = {
     "PoseLossConfig": "config", "PoseLossOutput": "losses", "pose_loss": "losses",
     "photometric_loss": "losses", "explainability_loss": "losses",
     "prepare_frame": "data", "pair_batch": "data", "frame_pair_batch": "data", "PoseNetFrame": "data",
-    "PoseTrainConfig": "config", "train_pose": "train", "continue_training": "train",
+    "PoseTrainConfig": "config", "SfMConfig": "config", "train_pose": "train", "continue_training": "train",
     "checkpoint_loss_config": "train",
     "save_checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "load_pose_network": "checkpoint",
+    "export_pose_weights": "checkpoint",
     "SfMPoseSource": "source", "refine_pose_vectors": "refine",
 }
 __all__ = sorted(_EXPORTS)

@@ -1,17 +1,22 @@
-"""Options of the pose network's unsupervised training: `PoseLossConfig` (L_pose) and `PoseTrainConfig`.
+"""Options of the pose network: its unsupervised training (`PoseLossConfig`, `PoseTrainConfig`) and its use
+as the `sfm` pose source (`SfMConfig`).
 
-Torch-free, so the command line reads its defaults without loading torch.
+Torch-free, so the command lines read their defaults and check options without loading torch.
 """
 from __future__ import annotations
 
+import difflib
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Optional
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping, Optional
 
 from mvss_geo.errors import ConfigError
 
 #: (width, height) the pose network sees by default
 DEFAULT_SIZE = (320, 240)
+
+#: keyframe stride of `track` without a checkpoint's recommendation (docs/sfm.md, "Defaults and why")
+DEFAULT_KEYFRAME_STRIDE = 8
 
 #: learning-rate schedules of PoseTrainConfig.lr_schedule
 LR_SCHEDULES = ("constant", "cosine")
@@ -103,4 +108,108 @@ class PoseTrainConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["size"] = list(self.size)
+        return d
+
+
+def parse_size(value: Any, name: str = "size") -> Optional[tuple[int, int]]:
+    """A (width, height) option given as a pair or as "WxH" / "W,H" text; None when not given."""
+    if not value:
+        return None
+    try:
+        parts = value.lower().replace("x", ",").split(",") if isinstance(value, str) else value
+        size = tuple(int(v) for v in parts)
+    except (TypeError, ValueError):
+        size = ()
+    if len(size) != 2 or min(size) < 1:
+        raise ConfigError(f"sfm pose source: {name} must be (width, height) or 'WxH', got {value!r}")
+    return size
+
+
+@dataclass
+class SfMConfig:
+    """Options of the `sfm` pose source, one set wherever the network is used: `odometry run --backend sfm
+    -o KEY=VALUE`, `mvss adapt --pose sfm -o KEY=VALUE`, `mvss compare -o sfm:KEY=VALUE`.
+
+    Attributes:
+        weights: checkpoint of `mvss train-pose` / `mvss export-pose` (None: a fresh network initialised
+            from `seed`, which needs training: `self_train_steps` > 0, or the adaptation's joint L_pose).
+        size: (width, height) the network runs at (None: the checkpoint's training size, else 320x240).
+        max_translation_m, max_rotation_rad: forward-backward thresholds (paper / MVSS code: 0.05 m, 0.1 rad).
+        keyframe_stride: `track` registers each frame to the last keyframe (every s-th frame) instead of
+            the previous frame (None: the checkpoint's recommendation, config["track"], else 8; the
+            adaptation, which trains the network further, tracks the adapted network at 8).
+        batch_size: pairs per network call in `track`.
+        refine_steps: test-time photometric refinement iterations per pair (0: the network alone).
+        refine_lr: Adam step of that refinement (metres / radians).
+        self_train_steps: before use, train the network this many steps on the sequence without labels
+            (L_pose with the checkpoint's loss and gaps, learning rate decayed to 0 by a cosine), starting
+            from the given weights; 0: use the weights as given. Odometry: before each `track`;
+            adaptation: once, on the first sequence, before the joint training.
+        self_train_lr: peak learning rate of that training (None: the checkpoint's, else 2e-4).
+        self_train_max_gap: largest frame gap of its pairs (None: the checkpoint's, else 10; in the
+            adaptation at least its pair gap, which a network trained on shorter gaps estimates poorly).
+        photometric: "l1" or "ssim" for the self-training and the adaptation's joint L_pose (None: the
+            checkpoint's loss).
+        seed: initialisation of a fresh network and pair order of the self-training.
+        threads: torch CPU threads (None: leave torch's setting; note it is process-wide).
+    """
+
+    weights: Optional[str] = None
+    size: Optional[tuple[int, int]] = None
+    max_translation_m: float = 0.05
+    max_rotation_rad: float = 0.1
+    keyframe_stride: Optional[int] = None
+    batch_size: int = 16
+    refine_steps: int = 0
+    refine_lr: float = 2e-3
+    self_train_steps: int = 0
+    self_train_lr: Optional[float] = None
+    self_train_max_gap: Optional[int] = None
+    photometric: Optional[str] = None
+    seed: int = 0
+    threads: Optional[int] = None
+
+    def __post_init__(self) -> None:
+        self.size = parse_size(self.size)
+        kinds = {"max_translation_m": float, "max_rotation_rad": float, "refine_lr": float, "batch_size": int,
+                 "refine_steps": int, "self_train_steps": int, "seed": int, "keyframe_stride": int,
+                 "self_train_lr": float, "self_train_max_gap": int, "threads": int}
+        for name, kind in kinds.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            try:
+                setattr(self, name, kind(value))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"sfm pose source: {name} must be a number, got {value!r}") from exc
+        for name, low in (("keyframe_stride", 1), ("batch_size", 1), ("refine_steps", 0), ("self_train_steps", 0),
+                          ("self_train_max_gap", 1), ("threads", 1)):
+            value = getattr(self, name)
+            if value is not None and value < low:
+                raise ConfigError(f"sfm pose source: {name} must be >= {low}, got {value}")
+        if self.photometric not in (None, "l1", "ssim"):
+            raise ConfigError(f"sfm pose source: photometric must be 'l1' or 'ssim', got {self.photometric!r}")
+        if self.weights is not None:
+            self.weights = str(self.weights)
+
+    @classmethod
+    def option_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_options(cls, options: Optional[Mapping[str, Any]]) -> "SfMConfig":
+        """The config of KEY=VALUE options; an unknown key is a ConfigError naming it (and the closest known)."""
+        options = dict(options or {})
+        known = cls.option_names()
+        unknown = [k for k in options if k not in known]
+        if unknown:
+            hints = [f"{k!r} (did you mean {close[0]!r}?)" if (close := difflib.get_close_matches(k, known, 1)) else repr(k)
+                     for k in unknown]
+            raise ConfigError(f"sfm pose source: unknown option {', '.join(hints)}; its options: {', '.join(known)}")
+        return cls(**options)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        if self.size is not None:
+            d["size"] = list(self.size)
         return d

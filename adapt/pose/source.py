@@ -1,10 +1,13 @@
-"""`sfm`: the learned SfMLearner pose network as an odometry pose source.
+"""`sfm`: the learned SfMLearner pose network as a pose source, for odometry and for the adaptation.
 
 Registered in the `odometry.backends` entry-point group (pyproject.toml), so
-`odometry.registry.create("sfm", weights=...)` loads it (and torch) only when asked.
+`odometry.registry.create("sfm", weights=...)` loads it (and torch) only when asked. Its options are
+`adapt.pose.config.SfMConfig`'s fields, the same set for `odometry run --backend sfm -o KEY=VALUE` and
+`mvss adapt --pose sfm -o KEY=VALUE` (where `adapt.mvss.sfm` trains this source's network jointly).
 """
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 from pathlib import Path
@@ -18,90 +21,86 @@ from mvss_geo.frame import RGBDFrame, RGBDSequence
 from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory, check_forward_backward
 from adapt.pose.checkpoint import load_pose_network
-from adapt.pose.data import DEFAULT_SIZE, PoseNetFrame, prepare_frame
+from adapt.pose.config import DEFAULT_KEYFRAME_STRIDE, DEFAULT_SIZE, PoseLossConfig, SfMConfig, parse_size
+from adapt.pose.data import PoseNetFrame, frame_pair_batch, prepare_frame
+from adapt.pose.losses import pose_loss
 from adapt.pose.network import PoseExpNet, pivot_from_depth, pose_vec_to_mat
 from adapt.pose.refine import refine_pose_vectors
+from adapt.pose.train import checkpoint_loss_config
 
 log = logging.getLogger(__name__)
 
 
-def _size_option(value, name: str) -> Optional[tuple[int, int]]:
-    """A (width, height) option given as a pair or as "WxH" / "W,H" text; None when not given."""
-    if not value:
-        return None
-    try:
-        parts = value.lower().replace("x", ",").split(",") if isinstance(value, str) else value
-        size = tuple(int(v) for v in parts)
-    except (TypeError, ValueError):
-        size = ()
-    if len(size) != 2:
-        raise ConfigError(f"sfm pose source: {name} must be (width, height) or 'WxH', got {value!r}")
-    return size
+def pose_network(config: SfMConfig) -> tuple[PoseExpNet, dict]:
+    """The network of `config` and the configuration it was trained with: the `weights` checkpoint, or
+    without weights a fresh network of the paper's architecture initialised from `seed` (config {})."""
+    if config.weights is not None:
+        return load_pose_network(Path(config.weights))
+    torch.manual_seed(config.seed)
+    return PoseExpNet(n_refs=1, output_exp=True, rotation="euler"), {}
+
+
+def _options_signature(init):
+    """`init` as taking `net` and SfMConfig's fields by keyword, with their defaults, so that
+    `odometry.registry` lists and checks the options of `create("sfm", ...)` from the one dataclass."""
+    kw = inspect.Parameter.KEYWORD_ONLY
+    params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD),
+              inspect.Parameter("net", kw, default=None, annotation=Optional[PoseExpNet])]
+    params += [inspect.Parameter(name, kw, default=getattr(SfMConfig, name)) for name in SfMConfig.option_names()]
+    init.__signature__ = inspect.Signature(params)
+    return init
 
 
 class SfMPoseSource(PoseSource):
     """Relative poses from PoseExpNet, checked forward-backward.
 
     Args:
-        weights: checkpoint of `mvss train-pose` (or give `net`).
-        net: an in-memory PoseExpNet (e.g. the one the adaptation trains online).
-        size: (width, height) the network runs at; default: the checkpoint's training size, else 320x240.
-        max_translation_m, max_rotation_rad: forward-backward thresholds (paper / MVSS code: 0.05 m, 0.1 rad).
-        batch_size: pairs per network call in `track`.
-        threads: torch CPU threads (None: leave torch's setting).
-        refine_steps: test-time photometric refinement iterations per pair (0: the network alone).
-        refine_lr: Adam step of that refinement (metres / radians).
-        keyframe_stride: in `track`, register each frame to the last keyframe (every s-th frame)
-            instead of the previous frame (see `track`). Default: the checkpoint's
-            config["track"]["keyframe_stride"] (set by `export_pose_weights`), else 8 (on 7-Scenes frames
-            0-299 a net of 800 steps gave ATE 15.6 cm with 8 against 45.4 cm with 1, docs/sfm.md).
-        self_train_steps: before `track`, train the network this many steps on the sequence it is
-            about to track, without labels (L_pose with the checkpoint's loss, gaps and learning rate;
-            the online use of MVSS); 0: track with the weights as given. Each `track` call starts again
-            from the given weights; `estimate` does not train (it uses the network of the last `track`);
-            the weights file is not changed.
-        self_train_max_gap: largest frame gap of those training pairs (default: the checkpoint's).
-            The self-training uses the checkpoint's loss, with its learning rate decayed to 0 over the
-            steps (cosine), so the network that tracks is a settled point of the training rather than one
-            noisy Adam iterate (docs/sfm.md, "Defaults and why").
-        seed: pair order of the self-training (deterministic for a seed).
+        net: an in-memory PoseExpNet (e.g. the one the adaptation trains jointly), instead of `weights`.
+        **options: `SfMConfig` fields (weights, size, keyframe_stride, self_train_steps, ...); an unknown
+            one is a ConfigError naming it. Without `net` the source needs `weights` or
+            `self_train_steps` > 0 (a fresh network tracks nothing useful untrained).
     """
 
     name = "sfm"
 
-    def __init__(self, weights: Optional[str] = None, net: Optional[PoseExpNet] = None,
-                 size: Optional[Sequence[int]] = None, max_translation_m: float = 0.05,
-                 max_rotation_rad: float = 0.1, batch_size: int = 16, threads: Optional[int] = None,
-                 refine_steps: int = 0, refine_lr: float = 2e-3, keyframe_stride: Optional[int] = None,
-                 self_train_steps: int = 0, self_train_max_gap: Optional[int] = None, seed: int = 0) -> None:
-        if (weights is None) == (net is None):
-            raise ConfigError("sfm pose source: give exactly one of weights=CHECKPOINT or net=PoseExpNet")
-        config: dict = {}
-        if weights is not None:
-            net, config = load_pose_network(Path(weights))
-        self.size = _size_option(size, "size") or _size_option(config.get("size") or DEFAULT_SIZE, "size")
+    @_options_signature
+    def __init__(self, net: Optional[PoseExpNet] = None, **options) -> None:
+        cfg = SfMConfig.from_options(options)
+        if net is not None and cfg.weights is not None:
+            raise ConfigError("sfm pose source: give weights=CHECKPOINT or net=PoseExpNet, not both")
+        if net is None and cfg.weights is None and cfg.self_train_steps == 0:
+            raise ConfigError("sfm pose source: give weights=CHECKPOINT, or self_train_steps > 0 to train a "
+                              "fresh network on the sequence first")
+        saved: dict = {}
+        if net is None:
+            net, saved = pose_network(cfg)
+        self.config = cfg
         self.net = net
-        self.max_translation_m = float(max_translation_m)
-        self.max_rotation_rad = float(max_rotation_rad)
-        self.batch_size = int(batch_size)
-        self.refine_steps = int(refine_steps)
-        self.refine_lr = float(refine_lr)
-        if keyframe_stride is None:  # the checkpoint's recommendation (export_pose_weights(track=...)), else 8
-            keyframe_stride = (config.get("track") or {}).get("keyframe_stride", 8)
-        if int(keyframe_stride) < 1:
-            raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {keyframe_stride}")
-        self.keyframe_stride = int(keyframe_stride)
-        if int(self_train_steps) < 0:
-            raise ConfigError(f"sfm pose source: self_train_steps must be >= 0, got {self_train_steps}")
-        self.self_train_steps = int(self_train_steps)
-        self.self_train_max_gap = self_train_max_gap
-        self.seed = int(seed)
-        self._train_config = config
-        # each track() self-trains from these weights, so its result depends on its sequence alone
+        self.size = cfg.size or parse_size(saved.get("size")) or DEFAULT_SIZE
+        # the checkpoint's recommendation (export_pose_weights(track=...)), else the default
+        self.keyframe_stride = cfg.keyframe_stride or int((saved.get("track") or {}).get("keyframe_stride",
+                                                                                          DEFAULT_KEYFRAME_STRIDE))
+        if self.keyframe_stride < 1:
+            raise ConfigError(f"sfm pose source: keyframe_stride must be >= 1, got {self.keyframe_stride}")
+        self._saved = saved
+        #: the frame gap of the pairs a caller will ask `estimate` for (the adaptation's); the self-training
+        #: then covers it (frame pairs beyond the training gaps are estimated poorly)
+        self.pair_gap: Optional[int] = None
+        # L_pose of the self-training and of the adaptation's joint term: the checkpoint's loss (the
+        # paper's without one), `photometric` applied; a net without the mask decoder has no explainability
+        override = {"photometric": cfg.photometric} if cfg.photometric else {}
+        self.loss_config: PoseLossConfig = checkpoint_loss_config(saved.get("loss"), net, **override)
+        # each self-training starts from these weights, so its result depends on its sequence alone
         self._given_weights = ({k: v.detach().clone() for k, v in net.state_dict().items()}
-                               if self.self_train_steps > 0 else None)
-        if threads is not None:
-            torch.set_num_threads(int(threads))
+                               if cfg.self_train_steps > 0 else None)
+        if cfg.threads is not None:
+            torch.set_num_threads(cfg.threads)
+
+    def pair_loss(self, frame_t: RGBDFrame, frame_r: RGBDFrame) -> torch.Tensor:
+        """L_pose of the pair (target t, reference r) through the network, differentiable (the
+        adaptation's joint term)."""
+        b = frame_pair_batch([(frame_t, frame_r)], self.size)
+        return pose_loss(self.net, b["target"], b["ref"], b["depth_t"], b["K"], self.loss_config, b["depth_r"]).loss
 
     # ---------------------------------------------------------------- core
     def predict(self, pairs: Sequence[tuple[PoseNetFrame, PoseNetFrame]]) -> tuple[np.ndarray, np.ndarray]:
@@ -110,13 +109,13 @@ class SfMPoseSource(PoseSource):
         With `refine_steps` > 0 the network's vectors are refined photometrically (adapt.pose.refine).
         """
         vec, pivot, masks = self._network_vectors(pairs)
-        if self.refine_steps > 0:
+        if self.config.refine_steps > 0:
             tgt = torch.stack([t.rgb_float() for t, _ in pairs])
             ref = torch.stack([r.rgb_float() for _, r in pairs])
             depth = torch.stack([t.depth for t, _ in pairs])
             K = torch.stack([t.K for t, _ in pairs])
-            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.refine_steps, self.refine_lr, self.net.rotation,
-                                      pivot=pivot)
+            vec = refine_pose_vectors(vec, tgt, ref, depth, K, self.config.refine_steps, self.config.refine_lr,
+                                      self.net.rotation, pivot=pivot)
         T = pose_vec_to_mat(vec, self.net.rotation, pivot).double().numpy()
         fit = masks[0].mean(dim=(1, 2, 3)).double().numpy() if masks else np.full(len(pairs), np.nan)
         return T, fit
@@ -143,7 +142,7 @@ class SfMPoseSource(PoseSource):
     def _relative(self, T_fwd: np.ndarray, T_bwd: np.ndarray, fit_f: float, fit_b: float) -> RelativePose:
         fwd = RelativePose(T_fwd, True, float(fit_f))
         bwd = RelativePose(T_bwd, True, float(fit_b))
-        return check_forward_backward(fwd, bwd, self.max_translation_m, self.max_rotation_rad)
+        return check_forward_backward(fwd, bwd, self.config.max_translation_m, self.config.max_rotation_rad)
 
     def estimate(self, frame_a: RGBDFrame, frame_b: RGBDFrame, init_T_b_a: Optional[np.ndarray] = None) -> RelativePose:
         """T_b_a from the network (target a, reference b: its output T_ref_tgt is T_b_a).
@@ -155,29 +154,37 @@ class SfMPoseSource(PoseSource):
         T, fit = self.predict([(a, b), (b, a)])
         return self._relative(T[0], T[1], fit[0], fit[1])
 
+    def self_train_max_gap(self) -> int:
+        """Largest frame gap of the self-training: the option, else the checkpoint's (10 without one) widened
+        to `pair_gap`."""
+        if self.config.self_train_max_gap:
+            return self.config.self_train_max_gap
+        return max(int(self._saved.get("max_gap", 10)), self.pair_gap or 1)
+
     def self_train(self, sequence: RGBDSequence, progress: bool = False) -> float:
         """Train the network `self_train_steps` steps on `sequence` (no poses read), starting from the
-        weights the source was given, and use the result from now on. Returns the seconds it took."""
-        from adapt.pose.train import checkpoint_loss_config, continue_training
+        weights the source was given, and keep the result in the same network object (whoever holds its
+        parameters sees the trained weights). Returns the seconds it took."""
+        from adapt.pose.train import continue_training
 
-        saved = self._train_config
+        cfg, saved = self.config, self._saved
         t0 = time.perf_counter()
-        result = continue_training(self.net, [sequence], self.size, self.self_train_steps,
-                                   checkpoint_loss_config(saved.get("loss"), self.net),
-                                   lr=float(saved.get("lr", 2e-4)), seed=self.seed,
+        result = continue_training(self.net, [sequence], self.size, cfg.self_train_steps, self.loss_config,
+                                   lr=float(cfg.self_train_lr or saved.get("lr", 2e-4)), seed=cfg.seed,
                                    batch_size=int(saved.get("batch_size", 4)), min_gap=int(saved.get("min_gap", 1)),
-                                   max_gap=int(self.self_train_max_gap or saved.get("max_gap", 10)),
-                                   weights=self._given_weights, progress=progress,
-                                   lr_schedule="cosine")
-        self.net = result.net
+                                   max_gap=self.self_train_max_gap(),
+                                   weights=self._given_weights, progress=progress, lr_schedule="cosine")
+        self.net.load_state_dict(result.net.state_dict())
         seconds = time.perf_counter() - t0
         log.info("sfm: trained %d steps on %s without labels (%.0f s, last loss %.4f)", result.step,
                  sequence.name or "the sequence", seconds, result.history[-1]["loss"] if result.history else float("nan"))
         return seconds
 
-    def track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
-        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0;
-        its time is counted in frame 0's ms, so the mean ms/frame includes it and the median does not).
+    def track(self, sequence: RGBDSequence, progress: bool = False, self_train: bool = True) -> Trajectory:
+        """Chain relative poses into camera-to-world poses (after `self_train` when self_train_steps > 0
+        and `self_train`; its time is counted in frame 0's ms, so the mean ms/frame includes it and the
+        median does not). `self_train=False`: track with the network as it is now (e.g. after the
+        adaptation trained it).
 
         With keyframe_stride s = 1 every frame is registered to the previous one; with s > 1
         frame j is registered to the keyframe k = s * floor((j - 1) / s) (frames 0, s, 2s, ...
@@ -188,7 +195,7 @@ class SfMPoseSource(PoseSource):
         n = len(sequence)
         if n == 0:
             raise TrackingError(f"{sequence!r}: empty sequence")
-        train_ms = self.self_train(sequence, progress) * 1e3 if self.self_train_steps > 0 else 0.0
+        train_ms = self.self_train(sequence, progress) * 1e3 if self_train and self.config.self_train_steps > 0 else 0.0
         gt = sequence.gt_poses
         T0 = gt[0] if gt is not None and np.all(np.isfinite(gt[0])) else np.eye(4)
         poses = np.zeros((n, 4, 4))
@@ -208,7 +215,7 @@ class SfMPoseSource(PoseSource):
         j0 = 1
         while j0 < n:
             t0 = time.perf_counter()
-            js = list(range(j0, min(n, j0 + self.batch_size)))
+            js = list(range(j0, min(n, j0 + self.config.batch_size)))
             kfs = [self._keyframe_of(j) for j in js]
             for j in js:
                 prepared[j] = prepare_frame(sequence[j], self.size)
