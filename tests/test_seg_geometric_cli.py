@@ -80,3 +80,26 @@ def test_cli_smoke(tmp_path, capsys):
     assert main(["eval-seg", str(root), "--weights", str(tmp_path / "junk.pt")]) == 1
     assert main(["eval-seg", str(root), "--split", "nope", "--method", "geometric"]) == 1
     assert "junk.pt" in capsys.readouterr().err
+
+
+def test_pretrain_from_weights_on_the_clutter_domain(tmp_path, capsys):
+    import torch
+
+    from adapt.checkpoint import load_network, save_checkpoint
+    from adapt.cli import main
+    from adapt.networks import build_network
+
+    torch.manual_seed(3)
+    init = tmp_path / "init.pt"
+    save_checkpoint(init, build_network("small"), size=(32, 24))
+    common = ["pretrain", "--domain", "clutter", "--scenes", "1", "--views", "2", "--render-size", "64x48",
+              "--size", "32x24", "--batch-size", "2", "--steps", "4"]
+    assert main(common + ["--init", str(init), "--until", "0", "--out", str(tmp_path / "a.pt")]) == 0
+    same = load_network(tmp_path / "a.pt").state_dict()
+    start = load_network(init).state_dict()
+    assert all(torch.equal(same[k], start[k]) for k in start)      # --until 0: the given weights, untouched
+    assert main(common + ["--init", str(init), "--until", "2", "--out", str(tmp_path / "b.pt")]) == 0
+    moved = load_network(tmp_path / "b.pt").state_dict()
+    assert not all(torch.equal(moved[k], start[k]) for k in start)
+    assert main(common + ["--init", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "c.pt")]) == 1
+    assert "missing.pt" in capsys.readouterr().err

@@ -1,7 +1,8 @@
 """`mvss pretrain`: train the segmentation embedding network with ground-truth labels (UCN losses).
 
 --domain pretrain: the TOD-like pretraining (the shipped checkpoint);
---domain target --data ROOT --split adapt: the fully supervised upper bound.
+--domain target --data ROOT --split adapt: the fully supervised upper bound;
+--domain clutter --init WEIGHTS: the supervised network of the cluttered domain (docs/synth.md).
 Frames come from a GraspNet-layout root (--data) or are rendered on the fly
 (--scenes x --views); --cache keeps the resized samples for the next run.
 """
@@ -29,7 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from adapt.seg_config import TrainConfig
 
     cfg = TrainConfig()
-    p.add_argument("--domain", choices=("pretrain", "target"), default="pretrain")
+    p.add_argument("--domain", choices=("pretrain", "target", "clutter"), default="pretrain",
+                   help="synthetic domain of the on-the-fly renders (and the default --split of --data)")
     p.add_argument("--data", help="GraspNet-layout root to read labelled frames from (default: render on the fly)")
     p.add_argument("--split", help="split of --data (default: train for pretrain, adapt for target)")
     p.add_argument("--every", type=positive_int, default=1, help="use every N-th frame of each --data scene")
@@ -42,7 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", help=".npz of the resized samples: loaded if present (same settings), else written")
     p.add_argument("--network", default="small", help="network configuration (small, ucn)")
     p.add_argument("--size", type=_size, default=(160, 120), help="network input size WxH")
-    p.add_argument("--steps", type=int, default=cfg.steps)
+    p.add_argument("--init", metavar="WEIGHTS", help="start from these weights (a checkpoint or exported weights of "
+                   "the same --network) instead of a random initialisation")
+    p.add_argument("--steps", type=int, default=cfg.steps, help="steps of the learning-rate schedule")
+    p.add_argument("--until", type=int, default=None, metavar="STEP",
+                   help="stop after this step of the --steps schedule (default: all of it); --resume continues")
     p.add_argument("--batch-size", type=int, default=cfg.batch_size)
     p.add_argument("--lr", type=float, default=cfg.lr)
     p.add_argument("--seed", type=int, default=cfg.seed, help="training seed")
@@ -103,11 +109,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(samples)} training images at {samples.size[0]}x{samples.size[1]} ({t_data:.0f} s to prepare)")
     torch.manual_seed(args.seed)
     net = build_network(args.network)
+    if args.init and not args.resume:
+        from adapt.checkpoint import load_network
+
+        net = load_network(args.init, net)
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       augment=not args.no_augment, checkpoint_every=args.checkpoint_every)
-    meta = {"command": "mvss pretrain", "domain": args.domain, "data": key,
+    meta = {"command": "mvss pretrain", "domain": args.domain, "data": key, "init": args.init,
             "created": time.strftime("%Y-%m-%d %H:%M:%S")}
-    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta)
+    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta, until=args.until)
     print(f"{res.steps_done} steps in {res.seconds:.0f} s ({res.skipped_steps} skipped), "
           f"final loss {res.last_loss:.4f}; checkpoint {args.out}")
     if args.tune_on:
