@@ -5,7 +5,8 @@
 2. Keep points between `plane_dist_m` and `max_height_m` above it (the table and
    whatever lies below it, e.g. the floor, are background), and, by hysteresis, lower
    points down to `grow_sigmas` times the table's measured depth noise: these join an
-   object they are linked to (its base, the inner bottom of a bowl) but never start one.
+   object they are linked to (its base, the inner bottom of a bowl), and start one only
+   as a large linked patch (`flat_min_points_factor` x `min_points`: a book, a plate).
 3. Euclidean clustering of the kept points: connected components of the pixel
    grid where 4-neighbours closer than `link_dist_m` + `link_rel` * z + `link_px` * z / fx
    in 3D are linked (the image-grid equivalent of DBSCAN, linear time), or
@@ -13,7 +14,8 @@
 4. Drop clusters with fewer than `min_points` points above `plane_dist_m`; a background
    hole enclosed by one cluster is its concave interior when its median height is above
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
-   (the table seen through a torus). Number the clusters 1..N by decreasing size and
+   (the table seen through a torus). Number the clusters 1..N by decreasing size (large
+   low patches after the others) and
    upsample (nearest) to the frame's resolution.
 
 Touching objects merge and a flat object (a book) is lost in the plane: the
@@ -49,6 +51,7 @@ class GeometricSegmenter:
     link_px: float = 1.5          # plus this many pixel footprints (z / fx): neighbours of low-resolution images
     min_points: int = 40
     grow_sigmas: float = 2.5      # hysteresis threshold in robust sigmas of the table's heights (0: off)
+    flat_min_points_factor: float = 4.0  # a linked patch of hysteresis points this many x min_points is an object
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
     seed: int = 0
@@ -96,6 +99,8 @@ class GeometricSegmenter:
         labels[comp >= 0] = remap[comp[comp >= 0]]
         if grow < self.plane_dist_m:
             self._fill_interiors(labels, height, valid, 0.5 * grow)
+            if self.flat_min_points_factor > 0:
+                self._add_flat_objects(labels, comp, counts)
         return labels
 
     def grow_height(self, height: np.ndarray, valid: np.ndarray) -> float:
@@ -106,6 +111,21 @@ class GeometricSegmenter:
         if self.grow_sigmas <= 0 or len(on_table) == 0:
             return self.plane_dist_m
         return float(min(self.plane_dist_m, self.grow_sigmas * 1.4826 * np.median(on_table)))
+
+    def _add_flat_objects(self, labels: np.ndarray, comp: np.ndarray, counts: np.ndarray) -> None:
+        """In place: linked patches of hysteresis points without `min_points` points above `plane_dist_m`
+        but with `flat_min_points_factor` x `min_points` points still background after the interiors were
+        filled become objects (a book, a plate), numbered after the others by decreasing size."""
+        free = (comp >= 0) & (labels == 0)
+        sizes = np.bincount(comp[free], minlength=len(counts))
+        flat = [i for i in np.argsort(-sizes, kind="stable")
+                if counts[i] < self.min_points and sizes[i] >= self.flat_min_points_factor * self.min_points]
+        if not flat:
+            return
+        remap = np.zeros(len(counts) + 1, dtype=np.int32)
+        remap[np.array(flat, dtype=np.int64)] = np.arange(1, len(flat) + 1, dtype=np.int32) + labels.max()
+        new = free & (remap[np.maximum(comp, 0)] > 0)
+        labels[new] = remap[comp[new]]
 
     @staticmethod
     def _fill_interiors(labels: np.ndarray, height: np.ndarray, valid: np.ndarray, above_m: float) -> None:

@@ -33,16 +33,29 @@ def test_geometric_segmenter_hysteresis_and_concave_interiors():
     r_torus = np.hypot(yy - 40, xx - 90)
     height[(r_torus >= 8) & (r_torus < 14)] = 0.03    # a torus: the table shows through its hole
     height[(r_torus >= 14) & (r_torus < 16)] = 0.007  # its low outer flank, attached by hysteresis
-    height[5:10, 55:65] = 0.007                       # a low patch attached to nothing: table
+    height[5:8, 55:63] = 0.007                        # a small low patch attached to nothing: table
     lab = GeometricSegmenter(stride=1, min_points=10).segment(_top_down(height))
     bowl, torus = lab[40, 30 - 14], lab[40, 90 + 11]
     assert bowl > 0 and torus > 0 and bowl != torus
     assert (lab[r_bowl < 10] == bowl).mean() > 0.95   # the bowl's interior joined it
     assert (lab[r_torus < 6] == 0).all()              # the torus hole stayed table
     assert (lab[(r_torus >= 14.5) & (r_torus < 15.5)] == torus).mean() > 0.9
-    assert (lab[5:10, 55:65] == 0).all()
+    assert (lab[5:8, 55:63] == 0).all()
     off = GeometricSegmenter(stride=1, min_points=10, grow_sigmas=0).segment(_top_down(height))
     assert (off[(r_torus >= 14.5) & (r_torus < 15.5)] == 0).mean() > 0.9  # a single threshold loses the flank
+
+
+def test_geometric_segmenter_flat_objects():
+    height = np.zeros((80, 120))
+    height[30:50, 10:30] = 0.05                       # a box
+    height[5:8, 55:63] = 0.007                        # a small low patch: table
+    height[45:70, 60:100] = 0.007                     # a book lying flat: a large low patch
+    lab = GeometricSegmenter(stride=1, min_points=10).segment(_top_down(height))
+    box, book = lab[40, 20], lab[57, 80]
+    assert box == 1 and book == 2 and (lab[47:68, 62:98] == book).mean() > 0.85  # noise leaves pin holes
+    assert (lab[5:8, 55:63] == 0).all()
+    off = GeometricSegmenter(stride=1, min_points=10, flat_min_points_factor=0).segment(_top_down(height))
+    assert (off[47:68, 62:98] == 0).mean() > 0.95     # without the rule the book is table
 
 
 @pytest.mark.parametrize("case", ["empty_table", "no_depth", "single_object"])
