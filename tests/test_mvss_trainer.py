@@ -356,6 +356,9 @@ def test_clustering_tuned_on_the_pseudo_labels(scene, pretrained, tmp_path):
         {k: v for k, v in before.items() if k not in TUNE_GRID[0]}
     assert json.loads((tmp_path / "tuned" / "summary.json").read_text())["clustering"] == res.clustering
     assert load_segmenter(tmp_path / "tuned" / "checkpoint.pt").clustering.to_dict() == res.clustering
+    again = _segmenter(pretrained)                      # rerun on the finished folder: resumes, tunes the same
+    assert adapt([scene], again, cfg, out_dir=tmp_path / "tuned").clustering == res.clustering
+    assert again.clustering.to_dict() == res.clustering
     seg = _segmenter(pretrained)
     res = adapt([scene], seg, cfg.replace(tune_clustering=False), out_dir=tmp_path / "kept")
     assert res.clustering is None and seg.clustering.to_dict() == before

@@ -576,6 +576,8 @@ def adapt(
         bar.close()
     finished = trainer.step_index >= len(plan)
     if finished and config.tune_clustering:
+        # a resumed finished run has not loaded the pseudo-labels yet (they come from the cache file)
+        trainer.refresh_labels(sequences, trainer.round_of(len(plan) - 1, len(plan)), out_dir)
         tuned = trainer.tune_clustering(base_clustering)
         if tuned is None:
             log.warning("adapt: tune_clustering: no cached pseudo-labels with an object (source %r, teacher %r); "
