@@ -116,9 +116,11 @@ def mean_shift_cluster(
 
 
 def relabel_clusters(
-    labels: torch.Tensor, valid: torch.Tensor, min_valid_fraction: float = 0.8, min_pixels: int = 0
+    labels: torch.Tensor, valid: torch.Tensor, min_valid_fraction: float = 0.8, min_pixels: int = 0,
+    largest_is_background: bool = True,
 ) -> torch.Tensor:
-    """Flat cluster ids (>= 0; -1 = no cluster) -> 0 for the largest cluster and the dropped ones, 1..N by size."""
+    """Flat cluster ids (>= 0; -1 = no cluster) -> 0 for the largest cluster (unless `largest_is_background`
+    is False) and the dropped ones, 1..N by size."""
     out = torch.zeros_like(labels)
     ok = labels >= 0
     if not bool(ok.any()):
@@ -127,7 +129,8 @@ def relabel_clusters(
     valid_counts = torch.zeros(len(ids), dtype=torch.long).index_add_(0, inverse, valid[ok].long())
     frac = valid_counts.float() / counts.float()
     keep = (frac >= min_valid_fraction) & (counts >= min_pixels)
-    keep[torch.argmax(counts)] = False  # largest cluster -> background
+    if largest_is_background:
+        keep[torch.argmax(counts)] = False
     order = sorted(torch.nonzero(keep).squeeze(1).tolist(), key=lambda i: (-int(counts[i]), i))
     new_id = torch.zeros(len(ids), dtype=torch.long)
     for rank, i in enumerate(order, start=1):
@@ -140,15 +143,6 @@ def drop_low_valid(labels: torch.Tensor, valid: torch.Tensor, min_valid_fraction
     """Objects (labels >= 1) of `mean_shift_cluster(..., min_valid_fraction=0)` whose share of valid-depth
     pixels is below `min_valid_fraction` -> 0, the rest renumbered 1..N by size: the same labels as
     clustering with `min_valid_fraction` directly, without shifting the seeds again."""
-    flat, ok = labels.reshape(-1), labels.reshape(-1) > 0
-    out = torch.zeros_like(flat)
-    if not bool(ok.any()):
-        return out.reshape(labels.shape)
-    ids, inverse, counts = torch.unique(flat[ok], return_inverse=True, return_counts=True)
-    valid_counts = torch.zeros(len(ids), dtype=torch.long).index_add_(0, inverse, valid.reshape(-1)[ok].long())
-    keep = valid_counts.float() / counts.float() >= min_valid_fraction
-    order = sorted(torch.nonzero(keep).squeeze(1).tolist(), key=lambda i: (-int(counts[i]), int(ids[i])))
-    new_id = torch.zeros(len(ids), dtype=torch.long)
-    new_id[order] = torch.arange(1, len(order) + 1)
-    out[ok] = new_id[inverse]
-    return out.reshape(labels.shape)
+    objects = torch.where(labels > 0, labels, torch.full_like(labels, -1)).reshape(-1)
+    return relabel_clusters(objects, valid.reshape(-1).bool(), min_valid_fraction,
+                            largest_is_background=False).reshape(labels.shape)

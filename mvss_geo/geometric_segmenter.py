@@ -15,11 +15,10 @@
    hole enclosed by one cluster is its concave interior when its median height is above
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
    (the table seen through a torus). Number the clusters 1..N by decreasing size (large
-   low patches after the others) and
-   upsample (nearest) to the frame's resolution.
+   low patches after the others) and upsample (nearest) to the frame's resolution.
 
-Touching objects merge and a flat object (a book) is lost in the plane: the
-known failure modes of this reference.
+Touching objects merge, and an object thinner than the table's noise band is lost in
+the plane: the known failure modes of this reference.
 """
 from __future__ import annotations
 

@@ -2,6 +2,8 @@
 tiny RGB-D fixtures in the real on-disk formats (7-Scenes, TUM, GraspNet, plain folder)."""
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import cv2
@@ -11,6 +13,17 @@ import pytest
 import os
 
 SHARED_DATA = Path(os.environ.get("MVSS_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+
+def load_benchmark(name: str):
+    """The script benchmarks/NAME.py imported as a module (registered in sys.modules: dataclasses look their
+    module up there)."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 @pytest.fixture(scope="session")

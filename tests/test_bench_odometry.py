@@ -1,20 +1,16 @@
 """benchmarks/bench_odometry.py: sequence presets, windows, and the worst-ratio summary."""
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_odometry", ROOT / "benchmarks" / "bench_odometry.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("bench_odometry")
 
 
 def test_presets_expand_without_duplicates():

@@ -1,21 +1,17 @@
 """benchmarks/bench_sfm_heldout.py: renders the held-out scenes, runs the backends, tabulates the ATE; and
 benchmarks/bench_sfm_pair_gap.py, which scores the pairs the adaptation asks for."""
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
+
+from conftest import load_benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_sfm_heldout", ROOT / "benchmarks" / "bench_sfm_heldout.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("bench_sfm_heldout")
 
 
 def test_summary_counts_scenes_at_twice_the_reference():
@@ -39,9 +35,7 @@ def test_small_run_writes_scenes_table_and_json(tmp_path):
 
 
 def test_pair_gap_bench_scores_pairs_of_the_self_trained_source(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_sfm_pair_gap", ROOT / "benchmarks" / "bench_sfm_pair_gap.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_sfm_pair_gap")
     assert bench.main(["--seeds", "0", "--scenes", "1", "--frames", "8", "--size", "64x48", "--steps", "1",
                        "--gap", "3", "--weights", str(ROOT / "adapt/weights/pose_synth_target.pt"),
                        "--options", "size=64x48,self_train_max_gap=2;size=64x48", "--out", str(tmp_path)]) == 0

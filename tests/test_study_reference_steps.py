@@ -1,21 +1,13 @@
 """benchmarks/study_reference_steps.py finds the one 7-Scenes reference step the depth does not support."""
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from mvss_geo.datasets import open_sequence
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 def _study():
-    spec = importlib.util.spec_from_file_location("study_reference_steps", ROOT / "benchmarks" / "study_reference_steps.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("study_reference_steps")
 
 
 def test_flags_the_kitchen_reference_step_121_122(shared_data):

@@ -10,9 +10,10 @@ import pytest
 from adapt.cli import main
 from mvss_geo.datasets import open_sequence
 from mvss_geo.datasets.graspnet_writer import scene_seed
-from mvss_geo.geometry import relative_pose, reproject, warp_labels
 from mvss_geo.synth import SynthConfig, render_scene, sample_scene
 from mvss_geo.synth.clutter import GAP_M
+
+from seg_helpers import warped_label_agreement
 
 SIZE = (64, 48)
 CLUTTER = SynthConfig.for_domain("clutter")
@@ -143,21 +144,8 @@ def test_same_seed_same_clutter(frames):
 def test_clutter_masks_agree_with_depth_across_views(frames, scene3):
     """Ground-truth poses + depth: labels warped into another view match its labels (as for the target domain)."""
     noisy, clean = frames
-
-    def agreement(fr, abs_tol, rel_tol):
-        out = []
-        for i, j in [(0, 1), (0, 4), (2, 7), (7, 3)]:
-            a, b = fr[i], fr[j]
-            rep = reproject(a.depth_m, a.K, relative_pose(a.T_world_cam, b.T_world_cam), b.K, b.depth_m.shape,
-                            depth_t=b.depth_m, abs_tol_m=abs_tol, rel_tol=rel_tol)
-            warped = warp_labels(a.labels, rep, b.depth_m.shape)
-            m = (warped >= 0) & (b.depth_m > 0)
-            assert m.sum() > 200
-            out.append(float((warped[m] == b.labels[m]).mean()))
-        return np.array(out)
-
-    assert agreement(clean, 0.005, 0.005).min() > 0.97
-    assert agreement(noisy, 0.02, 0.03).min() > 0.9
+    assert warped_label_agreement(clean, 0.005, 0.005).min() > 0.97
+    assert warped_label_agreement(noisy, 0.02, 0.03).min() > 0.9
     for f in clean:  # several objects in view, labels within range
         assert len(np.unique(f.labels)) >= 4 and f.labels.max() <= len(scene3.objects)
 

@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 
 from mvss_geo.errors import ConfigError
-from mvss_geo.geometry import relative_pose, reproject, warp_labels
 from mvss_geo.synth import PRETRAIN_FAMILIES, SynthConfig, render_pretrain_view, render_scene, sample_scene
 from mvss_geo.synth.raycast import cast_adaptive, cast_full
 from mvss_geo.synth.renderer import SceneRenderer
 from mvss_geo.synth.textures import FLAT
+
+from seg_helpers import warped_label_agreement
 
 SIZE = (64, 48)
 TARGET = SynthConfig.for_domain("target")
@@ -60,22 +61,10 @@ def test_labels_and_depth_are_consistent(target_frames, target_frames_clean):
 
 def test_poses_reproject_labels_across_views(target_frames, target_frames_clean):
     """Ground-truth poses + clean depth: warped labels agree with the other view's labels."""
-    def agreement(frames, abs_tol, rel_tol):
-        out = []
-        for i, j in [(0, 1), (0, 4), (2, 7), (7, 3)]:
-            a, b = frames[i], frames[j]
-            rep = reproject(a.depth_m, a.K, relative_pose(a.T_world_cam, b.T_world_cam), b.K, b.depth_m.shape,
-                            depth_t=b.depth_m, abs_tol_m=abs_tol, rel_tol=rel_tol)
-            warped = warp_labels(a.labels, rep, b.depth_m.shape)
-            m = (warped >= 0) & (b.depth_m > 0)
-            assert m.sum() > 200, f"views {i}->{j} share only {m.sum()} pixels"
-            out.append(float((warped[m] == b.labels[m]).mean()))
-        return np.array(out)
-
-    clean = agreement(target_frames_clean, 0.005, 0.005)
+    clean = warped_label_agreement(target_frames_clean, 0.005, 0.005)
     assert clean.min() > 0.98, clean
     # same check on the sensor depth (noise, holes, quantisation) with the default tolerance
-    noisy = agreement(target_frames, 0.02, 0.03)
+    noisy = warped_label_agreement(target_frames, 0.02, 0.03)
     assert noisy.min() > 0.93, noisy
 
 
