@@ -10,15 +10,20 @@
 3. Euclidean clustering of the kept points: connected components of the pixel
    grid where 4-neighbours closer than `link_dist_m` + `link_rel` * z + `link_px` * z / fx
    in 3D are linked (the image-grid equivalent of DBSCAN, linear time), or
-   Open3D DBSCAN with `method="dbscan"`.
+   Open3D DBSCAN with `method="dbscan"`. A grid link is cut where the surface breaks
+   between the two pixels, each side judged by its own neighbouring step
+   (`_link_geometry`): a depth step (the link `jump_ratio` x longer than the steps
+   beside it), a link leaving both tangent planes by `off_surface_m`, or a concave fold
+   sharper than `crease_max` (two objects pressed together). The tolerance above has to
+   bridge a few pixels at low resolution; these cuts separate what it would join.
 4. Drop clusters with fewer than `min_points` points above `plane_dist_m`; a background
    hole enclosed by one cluster is its concave interior when its median height is above
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
    (the table seen through a torus). Number the clusters 1..N by decreasing size (large
    low patches after the others) and upsample (nearest) to the frame's resolution.
 
-Touching objects merge, and an object thinner than the table's noise band is lost in
-the plane: the known failure modes of this reference.
+Objects that touch along a smooth or convex join (a stack seen from above, two boxes
+side by side with level tops) still merge: the known failure mode of this reference.
 """
 from __future__ import annotations
 
@@ -51,6 +56,10 @@ class GeometricSegmenter:
     min_points: int = 40
     grow_sigmas: float = 2.5      # hysteresis threshold in robust sigmas of the table's heights (0: off)
     flat_min_points_factor: float = 4.0  # a linked patch of hysteresis points this many x min_points is an object
+    crease_max: float = 0.4       # cut a link across a concave fold sharper than this (see _link_geometry; 0: off)
+    jump_ratio: float = 2.0       # cut a link this many x longer than the steps before and after it (0: off)
+    jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
+    off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
     seed: int = 0
@@ -156,6 +165,14 @@ class GeometricSegmenter:
             zz = z[: h - dy, : w - dx]
             tol = self.link_dist_m + self.link_rel * zz + self.link_px * zz / fx
             a &= d < tol
+            if self.jump_ratio > 0 or self.off_surface_m > 0 or self.crease_max > 0:
+                concavity, off_surface, jump = _link_geometry(xyz, fg, dy, dx)
+                if self.jump_ratio > 0:
+                    a &= (jump <= self.jump_ratio) | (d < self.jump_min_m)
+                if self.off_surface_m > 0:
+                    a &= off_surface <= self.off_surface_m
+                if self.crease_max > 0:
+                    a &= concavity <= self.crease_max
             rows.append(index[: h - dy, : w - dx][a])
             cols.append(index[dy:, dx:][a])
         n = int(fg.sum())
@@ -192,3 +209,48 @@ class GeometricSegmenter:
 def _finite_median(values: np.ndarray) -> float:
     finite = values[np.isfinite(values)]
     return float(np.median(finite)) if len(finite) else float("nan")
+
+
+def _link_geometry(xyz: np.ndarray, ok: np.ndarray, dy: int, dx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shape of the link from each pixel a to its neighbour b = a + (dy, dx), as (h-dy) x (w-dx) arrays
+    (0, the link kept, where a side has no normal: at an object's outline, where one-sided normals
+    proved too noisy). Each side is seen from its own side of the link: a through the step that ends
+    at a, b through the step that starts at b, so the normals do not straddle it.
+
+    - concavity: (n_a - n_b) . unit(b - a) with camera-facing normals; about 0 on a plane or a smooth
+      surface, negative on a convex edge, large where the surface folds towards the camera (two
+      objects pressed together, a box against its neighbour);
+    - off_surface: min(|(b - a) . n_a|, |(b - a) . n_b|), how far the link leaves both tangent planes;
+    - jump: |b - a| over the longer of the two side steps: well above 1 at a depth step between an
+      object and the one behind it, about 1 on a surface however oblique.
+    """
+    h, w, _ = xyz.shape
+    p = np.where(ok[..., None], xyz, np.nan)
+    before = np.full_like(p, np.nan)          # p[i] - p[i - step] (the step that ends at i)
+    across = np.full_like(p, np.nan)          # central difference across the link direction
+    after = np.full_like(p, np.nan)           # p[i + step] - p[i] (the step that starts at i)
+    if dx:
+        before[:, 1:] = p[:, 1:] - p[:, :-1]
+        after[:, :-1] = before[:, 1:]
+        across[1:-1] = p[2:] - p[:-2]
+    else:
+        before[1:] = p[1:] - p[:-1]
+        after[:-1] = before[1:]
+        across[:, 1:-1] = p[:, 2:] - p[:, :-2]
+
+    def camera_facing_normal(step: np.ndarray) -> np.ndarray:
+        n = np.cross(step, across)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
+        return np.where((np.sum(n * p, axis=-1) > 0)[..., None], -n, n)
+
+    na = camera_facing_normal(before)[: h - dy, : w - dx]
+    nb = camera_facing_normal(after)[dy:, dx:]
+    link = p[dy:, dx:] - p[: h - dy, : w - dx]
+    length = np.linalg.norm(link, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        side = np.fmax(np.linalg.norm(before[: h - dy, : w - dx], axis=-1), np.linalg.norm(after[dy:, dx:], axis=-1))
+        jump = length / side
+        off_surface = np.minimum(np.abs(np.sum(na * link, axis=-1)), np.abs(np.sum(nb * link, axis=-1)))
+        concavity = np.sum((na - nb) * link, axis=-1) / length
+    return (np.nan_to_num(concavity, nan=0.0), np.nan_to_num(off_surface, nan=0.0),
+            np.nan_to_num(jump, nan=0.0, posinf=0.0))

@@ -31,7 +31,9 @@ def test_geometric_segmenter_hysteresis_and_concave_interiors():
     height[r_bowl < 16] = 0.002                       # a bowl's inner bottom, within the table's noise band
     height[(r_bowl >= 12) & (r_bowl < 16)] = 0.05     # its wall
     r_torus = np.hypot(yy - 40, xx - 90)
-    height[(r_torus >= 8) & (r_torus < 14)] = 0.03    # a torus: the table shows through its hole
+    height[(r_torus >= 8) & (r_torus < 12)] = 0.03    # a torus: the table shows through its hole
+    ramp = (r_torus >= 12) & (r_torus < 14)           # its outer side, down to
+    height[ramp] = 0.03 - 0.01 * (r_torus[ramp] - 12)
     height[(r_torus >= 14) & (r_torus < 16)] = 0.007  # its low outer flank, attached by hysteresis
     height[5:8, 55:63] = 0.007                        # a small low patch attached to nothing: table
     lab = GeometricSegmenter(stride=1, min_points=10).segment(_top_down(height))
@@ -56,6 +58,45 @@ def test_geometric_segmenter_flat_objects():
     assert (lab[5:8, 55:63] == 0).all()
     off = GeometricSegmenter(stride=1, min_points=10, flat_min_points_factor=0).segment(_top_down(height))
     assert (off[47:68, 62:98] == 0).mean() > 0.95     # without the rule the book is table
+
+
+NO_CUTS = dict(jump_ratio=0, off_surface_m=0, crease_max=0)
+
+
+def test_geometric_segmenter_cuts_a_depth_step_between_touching_boxes():
+    height = np.zeros((80, 120))
+    height[25:55, 20:60] = 0.060                      # a box, and a lower one pressed against it: their tops
+    height[25:55, 60:100] = 0.048                     # 1.2 cm apart in depth, within the link tolerance
+    frame = _top_down(height)
+    lab = GeometricSegmenter(stride=1, min_points=10).segment(frame)
+    left, right = lab[40, 40], lab[40, 80]
+    assert left > 0 and right > 0 and left != right
+    assert (lab[27:53, 22:58] == left).mean() > 0.95 and (lab[27:53, 62:98] == right).mean() > 0.95
+    merged = GeometricSegmenter(stride=1, min_points=10, **NO_CUTS).segment(frame)
+    assert merged[40, 40] == merged[40, 80] > 0
+
+
+def test_link_geometry_tells_folds_steps_and_surfaces_apart():
+    from mvss_geo.geometric_segmenter import _link_geometry
+    from mvss_geo.geometry import backproject
+
+    xx = np.mgrid[:80, :120][1]
+    v_fold = 0.03 + 0.005 * np.abs(xx - 60)           # two 45-degree wedges leaning into a V at x = 60
+    ridge = 0.33 - v_fold                             # the same fold turned up
+    step = np.where(xx < 60, 0.06, 0.048)             # two box tops 1.2 cm apart
+    for height, fold in ((v_fold, "concave"), (ridge, "convex"), (step, "step")):
+        f = _top_down(height, noise_m=0.0)
+        concavity, off_surface, jump = _link_geometry(backproject(f.depth_m, f.K), f.depth_m > 0, 0, 1)
+        across = concavity[10:70, 59:61]                # the two links beside the apex / the step
+        inside = np.s_[10:70, 20:50]
+        assert np.abs(concavity[inside]).max() < 0.05 and off_surface[inside].max() < 1e-3
+        assert np.abs(jump[inside] - 1).max() < 0.05
+        if fold == "concave":
+            assert (across > 0.8).all()
+        elif fold == "convex":
+            assert (across < -0.8).all()
+        else:
+            assert (jump[10:70, 59] > 2.5).all() and (off_surface[10:70, 59] > 0.01).all()
 
 
 @pytest.mark.parametrize("case", ["empty_table", "no_depth", "single_object"])
