@@ -8,11 +8,6 @@ import copy
 import json
 import os
 import pickle
-import signal
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +19,7 @@ from adapt.checkpoint import read_checkpoint  # noqa: E402
 from adapt.mvss.config import AdaptConfig  # noqa: E402
 from adapt.mvss.distributed import DataParallel, assign_sequences  # noqa: E402
 from adapt.mvss.trainer import adapt, read_log  # noqa: E402
+from distributed_helpers import launch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (64, 48)
@@ -84,42 +80,11 @@ def worker(out: str, state_path: str, scenes_path: str, die_at: int, changes: di
         distributed.shutdown()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _launch(out: Path, state_path: Path, die_at: int = -1, changes: dict | None = None) -> list[int]:
-    scenes_path = state_path.parent / "scenes.pkl"
-    """Start 2 ranks as torchrun would (env:// on localhost); return their exit codes. When a rank dies,
-    the other is stopped as torchrun stops the remaining workers."""
-    env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(_free_port()), "WORLD_SIZE": "2",
-           "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    code = WORKER.format(tests=str(ROOT / "tests"), out=str(out), state=str(state_path), scenes=str(scenes_path),
-                         die_at=die_at, changes=changes or {})
-    procs = [subprocess.Popen([sys.executable, "-c", code], env={**env, "RANK": str(r), "LOCAL_RANK": str(r)},
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for r in range(2)]
-    deadline = time.monotonic() + TIMEOUT_S
-    try:
-        while any(p.poll() is None for p in procs):
-            if time.monotonic() > deadline:
-                raise AssertionError("data-parallel run did not finish in time")
-            if any(p.poll() not in (None, 0) for p in procs):   # a rank failed: stop the others
-                time.sleep(2.0)
-                for p in procs:
-                    if p.poll() is None:
-                        p.send_signal(signal.SIGKILL)
-            time.sleep(0.2)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    codes = [p.wait() for p in procs]
-    if die_at < 0 and any(codes):
-        logs = "\n".join(p.stdout.read().decode(errors="replace")[-3000:] for p in procs)
-        raise AssertionError(f"ranks exited with {codes}:\n{logs}")
-    return codes
+    """Start 2 ranks as torchrun would; return their exit codes (see distributed_helpers.launch)."""
+    code = WORKER.format(tests=str(ROOT / "tests"), out=str(out), state=str(state_path),
+                         scenes=str(state_path.parent / "scenes.pkl"), die_at=die_at, changes=changes or {})
+    return launch(code, 2, TIMEOUT_S, may_fail=die_at >= 0)
 
 
 @pytest.fixture(scope="module")

@@ -130,29 +130,35 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
+
     import torch
 
+    from adapt.mvss import distributed
     from adapt.mvss.compare import run_compare
-    from adapt.mvss.distributed import launched_world
     from adapt.mvss.report import write_report
-    from mvss_geo.errors import ConfigError
 
-    if launched_world()[1] > 1:
-        raise ConfigError("mvss compare runs in one process (its rows are single-process adaptations); start it "
-                          "without torchrun, or use `torchrun ... -m adapt.cli adapt` for one data-parallel run")
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
-    manifest = claim_run_dir(args, cfg)
+    distributed.init_from_env("cpu")   # a process group only under torchrun (WORLD_SIZE > 1)
+    writer = distributed.is_writer()
 
     def show(row: dict) -> None:
         h = row["heldout_scenes"]
         print(f"{row['name']:>28}: held-out Overlap F {h['overlap_f']:.1f}  Boundary F {h['boundary_f']:.1f}"
               + (f"  ATE {100 * row['ate_m']:.2f} cm" if row.get("ate_m") is not None else ""), flush=True)
 
-    with manifest:
-        report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
-        paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    try:
+        manifest = distributed.on_writer(lambda: claim_run_dir(args, cfg)) or contextlib.nullcontext()
+        with manifest:
+            report = run_compare(cfg, args.out, progress=writer and not args.no_progress, on_row=show)
+            paths = distributed.on_writer(lambda: write_report(
+                report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:])))
+    finally:
+        distributed.shutdown()
+    if not writer:
+        return 0
     t = report["targets"].get("heldout_scenes", {})
     rec = t.get("overlap_f_gap_recovered")
     print(f"held-out: gap recovered {'n/a' if rec is None else f'{100 * rec:.0f} %'}, "

@@ -11,6 +11,10 @@ evaluated on those scenes and on the held-out target scenes (never seen).
 Scenes are rendered in memory with `mvss_geo.synth` using the scene seeds of the
 GraspNet-layout writer (adapt ids 0.., held-out ids 100..). Each finished row
 is saved to OUT/rows/NAME.json, so an interrupted compare resumes where it stopped.
+
+Under torchrun (`adapt.mvss.distributed`) every process renders the same benchmark, each row's
+adaptation runs data-parallel, the scenes are scored and the ATE table tracked split over the
+processes, and rank 0 alone writes the rows, the overlays and the report.
 """
 from __future__ import annotations
 
@@ -25,8 +29,9 @@ from typing import Callable, Optional
 import numpy as np
 
 from adapt.checkpoint import DEFAULT_WEIGHTS, load_segmenter, read_checkpoint
+from adapt.mvss import distributed
 from adapt.mvss.config import PAPER_OVERRIDES, AdaptConfig
-from adapt.mvss.evaluate import evaluate_run, mean_ate, summarize
+from adapt.mvss.evaluate import mean_ate, summarize
 from adapt.mvss.pairs import PairSchedule, all_pairs
 from adapt.mvss.trainer import CHECKPOINT, adapt
 from mvss_geo.errors import ConfigError
@@ -223,10 +228,16 @@ def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
 
 def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
                 on_row: Optional[Callable[[dict], None]] = None) -> dict:
-    """Run every row of `cfg` (skipping rows already in OUT/rows) and return the report dict."""
+    """Run every row of `cfg` (skipping rows already in OUT/rows) and return the report dict.
+
+    Data-parallel (torchrun): every rank returns the same report; `on_row` is called on rank 0 only."""
     out_dir = Path(out_dir)
-    (out_dir / "rows").mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out_dir / "compare_config.json", cfg.to_dict())
+
+    def start() -> None:
+        (out_dir / "rows").mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out_dir / "compare_config.json", cfg.to_dict())
+
+    distributed.on_writer(start)
     t0 = time.perf_counter()
     adapt_seqs, held_seqs = render_benchmark(cfg, progress)
     render_s = time.perf_counter() - t0
@@ -235,22 +246,23 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
     rows = []
     for name, overrides in row_plan(cfg):
         path = out_dir / "rows" / f"{name}.json"
-        if path.is_file():
-            row = json.loads(path.read_text())
-            if row.get("row_key") == _row_key(cfg, name):
-                rows.append(row)
-                continue
-        if name == "supervised" and not Path(sup).is_file():
+        done = distributed.from_writer(lambda: _finished_row(path, cfg, name))
+        if done is not None:
+            rows.append(done)
+            continue
+        if name == "supervised" and not distributed.from_writer(lambda: Path(sup).is_file()):
             if not cfg.supervised_steps:
                 log.warning("no supervised checkpoint at %s: row skipped (see --supervised-steps)", sup)
                 continue
-            sup = str(finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, out_dir / "supervised_finetuned.pt"))
+            tuned = out_dir / "supervised_finetuned.pt"
+            distributed.on_writer(lambda: finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, tuned))
+            sup = str(tuned)
         row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
                        adapt_seqs, held_seqs, out_dir, progress)
         row["row_key"] = _row_key(cfg, name)
-        atomic_write_json(path, row)
+        distributed.on_writer(lambda: atomic_write_json(path, row))
         rows.append(row)
-        if on_row:
+        if on_row and distributed.is_writer():
             on_row(row)
     ate_table = ate_only(cfg, adapt_seqs, out_dir)
     report = {"config": cfg.to_dict(), "render_seconds": render_s, "rows": rows, "ate_only": ate_table,
@@ -259,8 +271,18 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
     return report
 
 
+def _finished_row(path: Path, cfg: CompareConfig, name: str) -> Optional[dict]:
+    """The row saved at `path` when it was made with the settings of `cfg`, else None."""
+    if not path.is_file():
+        return None
+    row = json.loads(path.read_text())
+    key = json.loads(json.dumps(_row_key(cfg, name)))   # as saved: tuples are lists in JSON
+    return row if row.get("row_key") == key else None
+
+
 def ate_only(cfg: CompareConfig, sequences, out_dir: Path) -> list[dict]:
-    """ATE (and tracking speed, reliable-frame share) of pose sources on the adapt scenes, without adapting."""
+    """ATE (and tracking speed, reliable-frame share) of pose sources on the adapt scenes, without adapting.
+    Data-parallel: each rank tracks its share of the scenes (seconds_here: until the last rank is done)."""
     from adapt.mvss.poses import TrackedPairPoses
 
     out = []
@@ -270,9 +292,13 @@ def ate_only(cfg: CompareConfig, sequences, out_dir: Path) -> list[dict]:
         except ConfigError as exc:
             log.warning("ATE table: %s", exc)
             continue
+
+        def track(i: int):
+            prov.prepare(i, sequences[i], out_dir / "trajectories")
+            return prov.trajectories[i]
+
         t0 = time.perf_counter()
-        for i, s in enumerate(sequences):
-            prov.prepare(i, s, out_dir / "trajectories")
+        prov.trajectories = dict(enumerate(distributed.map_sequences(track, [len(s) for s in sequences])))
         secs = time.perf_counter() - t0
         ms = [float(np.mean(t.ms_per_frame)) for t in prov.trajectories.values() if len(t.ms_per_frame)]
         out.append({"pose": name, "ate_m": mean_ate(prov.trajectories, sequences),
@@ -322,10 +348,14 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
     continues exactly where it stopped; points already measured are read back from curve.json.
     """
     curve_path = run_dir / "curve.json"
-    points = json.loads(curve_path.read_text()) if curve_path.is_file() else []
     meta = {"command": "mvss compare", "row": name}
     ckpt = run_dir / CHECKPOINT
-    done = int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
+
+    def read_state() -> tuple[list, int]:
+        points = json.loads(curve_path.read_text()) if curve_path.is_file() else []
+        return points, int((read_checkpoint(ckpt).get("training") or {}).get("step", 0)) if ckpt.is_file() else 0
+
+    points, done = distributed.from_writer(read_state)
     for k, n in curve_milestones(cfg, acfg, [len(s) for s in adapt_seqs]):
         if any(p["steps"] == n for p in points):
             continue
@@ -334,9 +364,9 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
                               f"{curve_path} has no such point; delete {run_dir} to rerun the row")
         done = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
                      meta=meta, trajectory_dir=trajectory_dir).steps
-        h = summarize(evaluate_run(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+        h = summarize(distributed.evaluate(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
         points.append({"scenes": k, "steps": n, "heldout_scenes": h})
-        atomic_write_json(curve_path, points)
+        distributed.on_writer(lambda: atomic_write_json(curve_path, points))
         log.info("row %s: after %d scenes' share (%d steps) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
                  h["overlap_f"], h["boundary_f"])
     res = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, meta=meta,
@@ -366,7 +396,8 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     if cfg.overlays and overrides is not None:
         from adapt.mvss.report import overlay_indices
 
-        before = seg.segment_batch([held_seqs[0][i] for i in overlay_indices(held_seqs[0], cfg.overlays)])
+        before = distributed.on_writer(
+            lambda: seg.segment_batch([held_seqs[0][i] for i in overlay_indices(held_seqs[0], cfg.overlays)]))
     if overrides is not None:
         acfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
         log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
@@ -386,8 +417,8 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
         else:  # ground truth: 0, or the sweep's perturbed trajectory's own ATE
             row["ate_m"] = mean_ate(res.trajectories, adapt_seqs)
     t0 = time.perf_counter()
-    row["adapted_scenes"] = summarize(evaluate_run(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
-    row["heldout_scenes"] = summarize(evaluate_run(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["adapted_scenes"] = summarize(distributed.evaluate(seg, adapt_seqs, cfg.eval_every, cfg.eval_max_frames))
+    row["heldout_scenes"] = summarize(distributed.evaluate(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
     row["eval_seconds"] = time.perf_counter() - t0
     if overrides is not None and curve is not None:
         row["curve"] = curve + [{"scenes": len(adapt_seqs), "steps": row["run"]["steps"],
@@ -395,7 +426,8 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     if cfg.overlays:
         from adapt.mvss.report import write_overlays
 
-        row["overlays"] = write_overlays(seg, held_seqs[0], out_dir / "overlays" / name, cfg.overlays, before)
+        row["overlays"] = distributed.from_writer(
+            lambda: write_overlays(seg, held_seqs[0], out_dir / "overlays" / name, cfg.overlays, before))
     log.info("row %s: held-out Overlap F %.1f, Boundary F %.1f", name, row["heldout_scenes"]["overlap_f"],
              row["heldout_scenes"]["boundary_f"])
     return row

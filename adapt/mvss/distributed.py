@@ -388,7 +388,17 @@ def after_resume(trainer) -> None:
 
 def on_writer(fn: Callable[[], Any]) -> Any:
     """fn() on rank 0 only (the only process: just fn()); its error is raised on every rank, and no rank
-    goes on before rank 0 is done (e.g. claiming the output folder)."""
+    goes on before rank 0 is done (e.g. claiming the output folder). The other ranks get None."""
+    return _writer_call(fn, share=False)
+
+
+def from_writer(fn: Callable[[], Any]) -> Any:
+    """As `on_writer`, and every rank gets rank 0's result (it must pickle): one decision for all, e.g.
+    whether a finished row is on disk."""
+    return _writer_call(fn, share=True)
+
+
+def _writer_call(fn: Callable[[], Any], share: bool) -> Any:
     dp = _CURRENT
     if dp is None:
         return fn()
@@ -398,7 +408,40 @@ def on_writer(fn: Callable[[], Any]) -> Any:
             res = fn()
         except MvssError as exc:
             err = exc
-    errors = dp.all_gather(err)
-    if errors[0] is not None:
-        raise errors[0]
-    return res
+    parts = dp.all_gather((res if share else None, err))
+    if parts[0][1] is not None:
+        raise parts[0][1]
+    return res if dp.rank == 0 else parts[0][0]
+
+
+def map_sequences(fn: Callable[[int], Any], lengths: list[int]) -> list:
+    """[fn(i) for each sequence i]; data-parallel: each rank runs fn on its share of the sequences
+    (`assign_sequences` by length) and the results are gathered into sequence order on every rank.
+    An error on any rank is raised on every rank."""
+    dp = _CURRENT
+    if dp is None:
+        return [fn(i) for i in range(len(lengths))]
+    mine = sorted(assign_sequences(dict(enumerate(lengths)), dp.world_size)[dp.rank])
+    out: dict = {}
+    for part in dp.gather_or_raise(lambda: {i: fn(i) for i in mine}):
+        out.update(part)
+    return [out[i] for i in range(len(lengths))]
+
+
+def evaluate(segmenter, sequences, every: int = 1, max_frames: Optional[int] = None):
+    """`adapt.mvss.evaluate.evaluate_run` of every sequence; data-parallel: each rank scores its share of
+    the sequences (the network is the same on every rank) and the per-image scores are gathered in
+    sequence order, so the means are those of one process."""
+    from adapt.mvss.evaluate import evaluate_run
+
+    if _CURRENT is None:
+        return evaluate_run(segmenter, sequences, every, max_frames)
+    from mvss_geo.metrics import mean_scores
+    from mvss_geo.seg_eval import EvalResult
+
+    parts = map_sequences(lambda i: evaluate_run(segmenter, [sequences[i]], every, max_frames),
+                          [len(s) for s in sequences])
+    per = [s for p in parts for s in p.per_image]
+    seconds = sum(p.seconds_per_frame * len(p.per_image) for p in parts) / len(per)
+    return EvalResult(mean_scores(per), per, [n for p in parts for n in p.names], seconds,
+                      [d for p in parts for d in p.per_sequence])
