@@ -4,6 +4,7 @@ images on, as the default recipe, and off), also when a rank is killed and both 
 checkpoint."""
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
@@ -80,11 +81,12 @@ def worker(out: str, state_path: str, scenes_path: str, die_at: int, changes: di
         distributed.shutdown()
 
 
-def _launch(out: Path, state_path: Path, die_at: int = -1, changes: dict | None = None) -> list[int]:
+def _launch(out: Path, state_path: Path, die_at: int = -1, changes: dict | None = None,
+            may_fail: bool = False) -> list[int]:
     """Start 2 ranks as torchrun would; return their exit codes (see distributed_helpers.launch)."""
     code = WORKER.format(tests=str(ROOT / "tests"), out=str(out), state=str(state_path),
                          scenes=str(state_path.parent / "scenes.pkl"), die_at=die_at, changes=changes or {})
-    return launch(code, 2, TIMEOUT_S, may_fail=die_at >= 0)
+    return launch(code, 2, TIMEOUT_S, may_fail=may_fail or die_at >= 0)
 
 
 @pytest.fixture(scope="module")
@@ -150,6 +152,55 @@ def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained,
     assert _strip(read_log(tmp_path / "one" / "log.jsonl")) == _strip(read_log(tmp_path / "two" / "log.jsonl"))
 
 
+def _close_adam_moments(o1: dict, o2: dict) -> None:
+    """The optimisers' first and second moments agree: the averaged gradients match, their scale included
+    (Adam's step alone would not show a gradient scaled by a constant)."""
+    assert o1["state"].keys() == o2["state"].keys()
+    for i, st in o1["state"].items():
+        for key in ("exp_avg", "exp_avg_sq"):
+            a, b = st[key], o2["state"][i][key]
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * float(a.abs().max())), (i, key)
+
+
+SFM = {"pose": "sfm", "checkpoint_every": 0}
+
+
+@pytest.mark.parametrize("changes", [
+    {**SFM, "pose_options": {"size": [64, 48], "self_train_steps": 2}, "steps": 3},
+    # no pair passes the forward-backward check: L_pose alone steps the pose network, the segmenter keeps
+    # its weights (no replay), and the run ends without a trained pair (an error on every rank)
+    {**SFM, "pose_options": {"size": [64, 48], "max_translation_m": 1e-12, "max_rotation_rad": 1e-12},
+     "steps": 2, "replay_images": 0}], ids=["joint", "no-pair-trained"])
+def test_two_processes_train_the_sfm_pose_network_as_one_process(pretrained, tmp_path, changes):
+    """--pose sfm: the pose network (outside DDP) self-trains on the first sequence on rank 0, its gradients
+    are averaged over the ranks, and L_pose (over every scheduled pair) steps it also when no pair is trained."""
+    from adapt.mvss.trainer import NothingTrainedError
+    from adapt.mvss.sfm import SfMPairPoses
+
+    trains = changes["pose_options"].get("self_train_steps") is not None
+    scenes = pickle.loads((pretrained.parent / "scenes.pkl").read_bytes())
+    with contextlib.nullcontext() if trains else pytest.raises(NothingTrainedError):
+        adapt(scenes, _segmenter(torch.load(pretrained)), AdaptConfig(**{**CONFIG, **changes}), out_dir=tmp_path / "one")
+    codes = _launch(tmp_path / "two", pretrained, changes=changes, may_fail=not trains)
+    assert codes == ([0, 0] if trains else [1, 1])
+    c1, c2 = (read_checkpoint(tmp_path / d / "checkpoint.pt") for d in ("one", "two"))
+    p1, p2 = (c["training"]["poses"]["net"] for c in (c1, c2))
+    untrained = SfMPairPoses(options={"size": [64, 48]}).net.state_dict()   # same seed
+    assert any(not torch.equal(p1[k], untrained[k]) for k in p1)          # the pose network trained
+    start = torch.load(pretrained)
+    assert trains == any(not torch.equal(c1["state_dict"][k], start[k]) for k in start)
+    for w1, w2 in ((c1["state_dict"], c2["state_dict"]), (p1, p2)):
+        for k in w1:   # Adam's normalised steps of near-zero gradients amplify float rounding: atol 1e-5
+            assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-5), k
+    _close_adam_moments(c1["training"]["optimizer"], c2["training"]["optimizer"])
+    r1, r2 = read_log(tmp_path / "one" / "log.jsonl"), read_log(tmp_path / "two" / "log.jsonl")
+    assert _strip(r1) == _strip(r2) and all("pose" in r["losses"] for r in r2)
+    assert trains == any("skipped" not in p for r in r2 for p in r["pairs"])
+    for a, b in zip(r1, r2):
+        assert b["total"] == pytest.approx(a["total"], rel=1e-4)
+        assert b["losses"] == pytest.approx(a["losses"], rel=1e-4)
+
+
 @pytest.mark.parametrize("world", [2, 4])
 def test_replay_shares_of_the_rank_blocks_sum_to_the_one_process_loss_and_gradient(world):
     """3 replayed images over 2 ranks (2 + 1) and over 4 (one rank without an image)."""
@@ -200,6 +251,4 @@ def test_single_process_makes_no_process_group(monkeypatch):
         distributed.init_from_env()
     with pytest.raises(ConfigError, match="pairs_per_step"):
         distributed.check_supported(AdaptConfig(pairs_per_step=1), 2)
-    with pytest.raises(ConfigError, match="--pose sfm runs in one process only"):
-        distributed.check_supported(AdaptConfig(pose="sfm"), 2)
     distributed.check_supported(AdaptConfig(), 2)   # the default recipe (replay on) runs data-parallel

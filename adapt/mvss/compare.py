@@ -413,7 +413,9 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
         if acfg.pose == "sfm":
             from adapt.mvss.sfm import track_all
 
-            row["ate_m"] = mean_ate(track_all(res, adapt_seqs), adapt_seqs)
+            tracked = distributed.map_sequences(lambda i: track_all(res, [adapt_seqs[i]])[0],
+                                                [len(s) for s in adapt_seqs])
+            row["ate_m"] = mean_ate(dict(enumerate(tracked)), adapt_seqs)
         else:  # ground truth: 0, or the sweep's perturbed trajectory's own ATE
             row["ate_m"] = mean_ate(res.trajectories, adapt_seqs)
     t0 = time.perf_counter()

@@ -59,7 +59,10 @@ class DataParallel:
     def __post_init__(self) -> None:
         self.ddp: Optional[torch.nn.Module] = None
         self.sequences: set[int] = set()
-        self._counts: list[int] = []
+        self._counts: list[int] = []        # trained pairs per rank in this step
+        self._pose_counts: list[int] = []   # pose losses (a trained pose network: one per scheduled pair) per rank
+        self._terms: list[dict] = []
+        self._pose: list[torch.Tensor] = []
 
     # ---------------------------------------------------------------- helpers
     def all_gather(self, obj: Any) -> list:
@@ -122,27 +125,61 @@ class DataParallel:
                 emb = self(v.rgb[None], v.xyz[None])
         return defer, emb
 
-    def resolve(self, terms: list, timer) -> list[dict]:
+    def resolve(self, terms: list, timer, pose_losses: list) -> list[dict]:
         """Evaluate the deferred loss terms with their single-process pair index: this rank's block of
-        the step comes after the trained pairs of the lower ranks."""
-        self._counts = [int(c) for c in self.all_gather(len(terms))]
+        the step comes after the trained pairs of the lower ranks. pose_losses: this rank's L_pose terms
+        of a trained pose network (None entries: pairs without one)."""
+        self._pose = [p for p in pose_losses if p is not None]
+        counts = self.all_gather((len(terms), len(self._pose)))
+        self._counts, self._pose_counts = [int(c) for c, _ in counts], [int(m) for _, m in counts]
         offset = sum(self._counts[:self.rank])
         with timer("losses"):
-            return [fn(*args, offset + j) for j, (fn, args) in enumerate(terms)]
+            self._terms = [fn(*args, offset + j) for j, (fn, args) in enumerate(terms)]
+        return self._terms
 
     def global_mean(self, total: Optional[torch.Tensor], emb: torch.Tensor, trainer) -> Optional[torch.Tensor]:
         """This rank's loss such that DDP's average of the gradients is the gradient of the mean over every
-        rank's trained pairs. A rank without a trained pair contributes a zero loss through the network
-        (DDP needs every rank in every backward pass); no rank steps when no pair was trained anywhere.
+        rank's trained pairs (+ w_pose x the mean L_pose over every rank's scheduled pairs). A rank without
+        a trained pair contributes a zero loss through the network (DDP needs every rank in every backward
+        pass); no rank steps when nothing was trained anywhere.
         emb: this step's embeddings on this rank (every rank has run the forward pass, see `start_step`)."""
         n, n_all = self._counts[self.rank], sum(self._counts)
-        if n_all == 0:   # as one process: no optimiser step (DDP still gets its backward pass)
+        m, m_all = self._pose_counts[self.rank], sum(self._pose_counts)
+        if n_all == 0 and m_all == 0:   # as one process: no optimiser step (DDP still gets its backward pass)
             (0.0 * emb.sum()).backward()
             trainer.optimizer.zero_grad(set_to_none=True)
             return None
-        if n == 0:
-            return 0.0 * emb.sum()
-        return total * (self.world_size * n / n_all)
+        if m_all == 0:
+            return total * (self.world_size * n / n_all) if n else 0.0 * emb.sum()
+        loss = 0.0 * emb.sum()
+        if n:
+            loss = trainer._combine(self._terms, [])[0] * (self.world_size * n / n_all)
+        if m:
+            loss = loss + trainer.config.w_pose * torch.stack(self._pose).mean() * (self.world_size * m / m_all)
+        return loss
+
+    def before_step(self, trainer) -> None:
+        """Before the optimiser steps (a trained pose network only): average the pose network's gradients
+        over the ranks (it is outside DDP; each rank's L_pose is weighted by its share, see `global_mean`),
+        and leave without a gradient what one process leaves without one: the pose network when no rank
+        has a pose loss, the segmenter when no rank trained a pair and nothing is replayed (the zero
+        losses through the network gave it zeros, which Adam would count as a step)."""
+        if sum(self._counts) == 0 and trainer.replay is None:
+            for p in trainer.network.parameters():
+                p.grad = None
+        params = trainer.poses.parameters()
+        if sum(self._pose_counts) == 0:
+            for p in params:
+                p.grad = None
+            return
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        dist.all_reduce(flat)
+        flat /= self.world_size
+        i = 0
+        for p in params:
+            p.grad = flat[i:i + p.numel()].view_as(p).clone()
+            i += p.numel()
 
 
 class _Forward(torch.nn.Module):
@@ -224,10 +261,6 @@ def check_supported(config, world_size: int) -> None:
     if config.pairs_per_step < world_size:
         raise ConfigError(f"data-parallel adapt: pairs_per_step ({config.pairs_per_step}, the global batch) must be "
                           f">= the number of processes ({world_size})")
-    if config.pose == "sfm":
-        raise ConfigError("data-parallel adapt: --pose sfm runs in one process only: its pose network is trained "
-                          "jointly outside the data-parallel segmentation network (its pose-only pretraining and "
-                          "gradients would differ between the processes); use another --pose, or one process")
 
 
 def assign_sequences(lengths: dict[int, int], world_size: int) -> list[set[int]]:
@@ -251,6 +284,8 @@ def prepare(trainer, sequences, plan, cache_dir, progress: bool) -> None:
 
     check_supported(trainer.config, dp.world_size)
     used = sorted({p.sequence for p in plan.pairs})
+    if trainer.poses.parameters():
+        _prepare_pose_network(trainer, dp, sequences, used[0], cache_dir)
     dp.sequences = assign_sequences({s: len(sequences[s]) for s in used}, dp.world_size)[dp.rank]
     mine = PairSchedule([p for p in plan.pairs if p.sequence in dp.sequences], "paper", 1)
     t0 = time.perf_counter()
@@ -268,6 +303,26 @@ def prepare(trainer, sequences, plan, cache_dir, progress: bool) -> None:
     _to_device(trainer)
     dp.wrap(trainer.network)
     trainer.ddp = trainer.forward_net = dp
+
+
+def _prepare_pose_network(trainer, dp: DataParallel, sequences, first: int, cache_dir) -> None:
+    """A pose network trained jointly (`--pose sfm`): rank 0 prepares it on the first sequence, as one
+    process does (its optional self-training), and every rank starts from rank 0's weights; its gradients
+    are averaged before each optimiser step (`DataParallel.before_step`)."""
+    if dp.backend == "nccl":
+        raise ConfigError("data-parallel adapt: --pose sfm runs on the CPU (gloo) only: its pose network is not "
+                          "moved to the GPU; use --device cpu, or another --pose")
+    def prepare_first() -> dict:
+        t0 = time.perf_counter()
+        trainer.poses.prepare(first, sequences[first], cache_dir)
+        seconds = trainer.result.seconds
+        seconds["pose"] = seconds.get("pose", 0.0) + time.perf_counter() - t0
+        return trainer.poses.state_dict()
+
+    state = from_writer(prepare_first)
+    if dp.rank != 0:
+        trainer.poses.load_state_dict(state)
+    trainer.optimizer.register_step_pre_hook(lambda *_: dp.before_step(trainer))
 
 
 def _to_device(trainer) -> None:
@@ -335,7 +390,8 @@ def merge_record(rec: dict) -> dict:
         if name == "replay":   # each rank's share x world_size (`replay_loss`): their mean is the whole loss
             losses[name] = float(np.mean([r["losses"][name] for r in recs if name in r["losses"]]))
             continue
-        w = [(c, r["losses"][name]) for c, r in zip(counts, recs) if name in r["losses"] and c > 0]
+        weights = dp._pose_counts if name == "pose" else counts   # L_pose: a mean over the scheduled pairs
+        w = [(c, r["losses"][name]) for c, r in zip(weights, recs) if name in r["losses"] and c > 0]
         if w:
             losses[name] = float(sum(c * v for c, v in w) / sum(c for c, _ in w))
     out["losses"] = losses

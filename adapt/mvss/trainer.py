@@ -299,7 +299,7 @@ class MVSSTrainer:
                 self.result.trained += 1
                 self.result.matched_total += assoc.n_matched
         if self.ddp is not None:  # the single-process pair seeds, then the mean over every rank's pairs
-            terms = self.ddp.resolve(terms, timer)
+            terms = self.ddp.resolve(terms, timer, pose_losses)
         total, losses = self._combine(terms, pose_losses)
         if self.ddp is not None:
             total = self.ddp.global_mean(total, emb, self)
