@@ -19,6 +19,15 @@ process count): steps x (per-pair CPU time of one process + communication), with
 by the ring factor 2(W-1)/W against the measured 2-rank one and the gathers by W-1. Assumes one core
 (or GPU) per process, no slower than the one measured here, and no tracking time.
 Prints one JSON line per run and the projection.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_distributed.py --compare [--scenes 2] [--frames 24] [--size 160 120]
+                                                             [--steps 8] [--pairs-per-step 4]
+
+`mvss compare` instead: a small comparison (pretrained, supervised and one MVSS row with ground-truth
+poses, `--scenes` adapt and as many held-out scenes, the adaptation `--steps` long) run in one process and
+in 2 (each a fresh output folder): wall seconds of the whole command, rendering and scoring included,
+each process's CPU seconds, and rank 0's wall seconds of rendering, scoring and adapting (from the
+report); the rows' scores of the two runs are checked to be the same.
 """
 from __future__ import annotations
 
@@ -127,6 +136,63 @@ def launch(n: int, scenes_path: Path, options: dict, timeout_s: float) -> dict:
     return json.loads(result.read_text())
 
 
+def compare_run(n: int, argv: list[str], timeout_s: float) -> dict:
+    """`python -m adapt.cli compare ARGV` in n processes: wall seconds, CPU seconds of each process, rows."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    if n > 1:
+        env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), WORLD_SIZE=str(n))
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-m", "adapt.cli", "compare", *argv], stdout=subprocess.DEVNULL,
+                              env={**env, **({"RANK": str(r), "LOCAL_RANK": str(r)} if n > 1 else {})})
+             for r in range(n)]
+    cpu, codes = {}, {}
+    deadline = time.monotonic() + timeout_s
+    while len(codes) < n:
+        if time.monotonic() > deadline:
+            for p in procs:
+                p.kill()
+            raise SystemExit(f"the {n}-process compare did not finish in {timeout_s:.0f} s")
+        for r, p in enumerate(procs):
+            if r in codes:
+                continue
+            pid, status, usage = os.wait4(p.pid, os.WNOHANG)
+            if pid:
+                codes[r], cpu[r] = os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime
+                p.returncode = codes[r]
+        time.sleep(0.2)
+    wall = time.perf_counter() - t0
+    if any(codes.values()):
+        raise SystemExit(f"a process of the {n}-process compare exited with {codes}")
+    report = json.loads((Path(argv[argv.index("--out") + 1]) / "report.json").read_text())
+    rows = {r["name"]: {k: r[k] for k in ("adapted_scenes", "heldout_scenes")} for r in report["rows"]}
+    runs = [r["run"] for r in report["rows"] if "run" in r]
+    return {"processes": n, "wall_s": wall, "cpu_s": [cpu[r] for r in range(n)], "rows": rows,
+            "rank0_render_s": report["render_seconds"],
+            "rank0_scoring_s": sum(r["eval_seconds"] for r in report["rows"]),
+            "rank0_adapt_s": sum(r["wall_seconds"] for r in runs),
+            "rank0_adapt_train_s": sum(r["seconds_by_stage"].get(k, 0.0) for r in runs
+                                       for k in ("forward", "losses", "step", "association"))}
+
+
+def bench_compare(args) -> int:
+    runs = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (1, 2):
+            argv = ["--out", str(Path(tmp) / f"compare_{n}"), "--adapt-scenes", str(args.scenes), "--heldout-scenes",
+                    str(args.scenes), "--frames", str(args.frames), "--render-size", *map(str, args.size),
+                    "--poses", "gt", "--default-pose", "gt", "--gaps", "10", "--no-ablation", "--no-paper-row",
+                    "--ate-poses", "", "--adapt-option", f"steps={args.steps}", "--adapt-option",
+                    f"pairs_per_step={args.pairs_per_step}", "--threads", "1", "--no-progress"]
+            runs[n] = compare_run(n, argv, args.timeout)
+            print(json.dumps({k: v for k, v in runs[n].items() if k != "rows"}))
+    same = runs[1]["rows"] == runs[2]["rows"]
+    print(f"mvss compare ({len(runs[1]['rows'])} rows): wall 1 process {runs[1]['wall_s']:.1f} s, 2 processes "
+          f"{runs[2]['wall_s']:.1f} s (ratio {runs[1]['wall_s'] / runs[2]['wall_s']:.2f}); CPU seconds "
+          f"{runs[1]['cpu_s'][0]:.1f} vs {' + '.join(f'{c:.1f}' for c in runs[2]['cpu_s'])}; "
+          f"rows' scores {'identical' if same else 'DIFFER'}")
+    return 0 if same else 1
+
+
 def project(one: dict, two: dict, world: int = 8, epochs: float = 4.0) -> dict:
     """The paper's pass on `world` processes from the measured per-pair cost and communication."""
     pairs = PAPER_SCENES * (PAPER_FRAMES - PAPER_GAP)
@@ -151,7 +217,10 @@ def main(argv=None) -> int:
     p.add_argument("--pairs-per-step", type=int, default=4, help="global batch")
     p.add_argument("--repeats", type=int, default=1, help="runs per process count (medians are printed)")
     p.add_argument("--timeout", type=float, default=1800)
+    p.add_argument("--compare", action="store_true", help="time `mvss compare` in 1 and 2 processes instead")
     args = p.parse_args(argv)
+    if args.compare:
+        return bench_compare(args)
     from adapt.mvss.compare import target_config
     from adapt.mvss.config import AdaptConfig
     from mvss_geo.datasets.graspnet_writer import scene_seed

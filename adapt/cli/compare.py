@@ -70,7 +70,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="without a supervised checkpoint: fine-tune the pretrained one this many steps on the "
                         "adapt scenes' labels as the upper bound (0: skip the row)")
     p.add_argument("--seed", type=int, default=0, help="benchmark seed (scene layouts)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (per process when data-parallel: "
+                   "`torchrun --nproc-per-node N -m adapt.cli compare ...`, docs/scale-out.md)")
     p.add_argument("--no-progress", action="store_true")
 
 

@@ -18,10 +18,18 @@ How a data-parallel run divides the work:
   augmentation and pixel draws those of one process), weighted by its share of them and by
   world_size, in the same backward pass as its pair losses; DDP's average is then the single-process
   gradient of the replay loss over all the images.
+- a pose network trained jointly (`--pose sfm`, outside DDP): rank 0 prepares it (its self-training on
+  the first sequence) and every rank starts from its weights; each rank's L_pose (a mean over its
+  scheduled pairs) is weighted by world_size x its share of the step's pose losses, and the pose
+  network's gradients are all-reduced and averaged before every optimiser step.
 - output: rank 0 alone writes the checkpoint, run log, cached pseudo-labels and summary (atomic
   writers); the run log holds the whole step (every rank's pairs, in schedule order); counters in
   the checkpoint and summary are sums over the ranks. Trajectory caches are written by the rank
   that tracked the sequence (one writer per file).
+
+Helpers for commands built on adaptation runs (`mvss compare`): `from_writer` (one decision, taken on
+rank 0, for every rank), `map_sequences` and `evaluate` (work per sequence split over the ranks and
+gathered in sequence order).
 """
 from __future__ import annotations
 
