@@ -15,6 +15,11 @@ ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "over
                  "ate_sweep", "pose_options")
 
 
+#: data-parallel: how long a rank waits for the others (rows with fewer pairs per step than processes, the
+#: supervised fine-tune and the overlays run on rank 0 alone)
+COLLECTIVE_TIMEOUT_S = 6 * 3600.0
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/, "
                    "run.json: docs/run-folders.md)")
@@ -142,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
-    distributed.init_from_env("cpu")   # a process group only under torchrun (WORLD_SIZE > 1)
+    # a process group only under torchrun (WORLD_SIZE > 1); the other ranks may wait long for rank 0 alone
+    distributed.init_from_env("cpu", timeout_s=COLLECTIVE_TIMEOUT_S)
     writer = distributed.is_writer()
 
     def show(row: dict) -> None:

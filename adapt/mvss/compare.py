@@ -257,8 +257,15 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
             tuned = out_dir / "supervised_finetuned.pt"
             distributed.on_writer(lambda: finetune_supervised(weights, adapt_seqs, cfg.supervised_steps, tuned))
             sup = str(tuned)
-        row = _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
-                       adapt_seqs, held_seqs, out_dir, progress)
+        def run_row() -> dict:
+            return _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
+                            adapt_seqs, held_seqs, out_dir, progress)
+
+        if overrides is not None and row_config(cfg, overrides).pairs_per_step < distributed.world_size():
+            log.info("row %s: fewer pairs per step than processes: adapted by rank 0 alone", name)
+            row = distributed.alone_on_writer(run_row)
+        else:
+            row = run_row()
         row["row_key"] = _row_key(cfg, name)
         distributed.on_writer(lambda: atomic_write_json(path, row))
         rows.append(row)
@@ -269,6 +276,11 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
               "scenes": {"adapt": [s.name for s in adapt_seqs], "heldout": [s.name for s in held_seqs]}}
     report["targets"] = targets(rows, cfg)
     return report
+
+
+def row_config(cfg: CompareConfig, overrides: dict) -> AdaptConfig:
+    """The AdaptConfig of an MVSS row (no intermediate checkpoints: a row is resumed as a whole)."""
+    return AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
 
 
 def _finished_row(path: Path, cfg: CompareConfig, name: str) -> Optional[dict]:
@@ -399,7 +411,7 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
         before = distributed.on_writer(
             lambda: seg.segment_batch([held_seqs[0][i] for i in overlay_indices(held_seqs[0], cfg.overlays)]))
     if overrides is not None:
-        acfg = AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
+        acfg = row_config(cfg, overrides)
         log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
         if cfg.curve and name == f"mvss-{cfg.default_pose}":
             res, curve = _adapt_with_curve(name, seg, acfg, cfg, adapt_seqs, held_seqs, out_dir / "runs" / name,

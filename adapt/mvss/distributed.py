@@ -217,10 +217,11 @@ def launched_world() -> tuple[int, int, int]:
     return rank, world, local
 
 
-def init_from_env(device: str = "cpu") -> Optional[DataParallel]:
+def init_from_env(device: str = "cpu", timeout_s: Optional[float] = None) -> Optional[DataParallel]:
     """Join torchrun's process group (env:// rendezvous) when launched with WORLD_SIZE > 1.
 
     Returns None for a single process (no process group is created). Backend: nccl for CUDA, gloo otherwise.
+    timeout_s: how long a collective waits for the other ranks (None: torch's default, 30 minutes for gloo).
     """
     global _CURRENT
     rank, world, local = launched_world()
@@ -234,7 +235,10 @@ def init_from_env(device: str = "cpu") -> Optional[DataParallel]:
         torch.cuda.set_device(dev)
     backend = "nccl" if dev.type == "cuda" else "gloo"
     if not dist.is_initialized():
-        dist.init_process_group(backend, init_method="env://", rank=rank, world_size=world)
+        import datetime
+
+        timeout = None if timeout_s is None else datetime.timedelta(seconds=timeout_s)
+        dist.init_process_group(backend, init_method="env://", rank=rank, world_size=world, timeout=timeout)
     _CURRENT = DataParallel(rank, world, local, dev, backend)
     log.info("data-parallel rank %d of %d (%s, %s)", rank, world, backend, dev)
     return _CURRENT
@@ -460,6 +464,25 @@ def from_writer(fn: Callable[[], Any]) -> Any:
     """As `on_writer`, and every rank gets rank 0's result (it must pickle): one decision for all, e.g.
     whether a finished row is on disk."""
     return _writer_call(fn, share=True)
+
+
+def alone_on_writer(fn: Callable[[], Any]) -> Any:
+    """As `from_writer`, with fn run on rank 0 as a single process (no collective inside it: e.g. an
+    adaptation whose global batch is smaller than the process count) while the other ranks wait."""
+    def alone():
+        global _CURRENT
+        saved, _CURRENT = _CURRENT, None
+        try:
+            return fn()
+        finally:
+            _CURRENT = saved
+
+    return from_writer(alone)
+
+
+def world_size() -> int:
+    """The number of processes of this run (1 without a process group)."""
+    return 1 if _CURRENT is None else _CURRENT.world_size
 
 
 def _writer_call(fn: Callable[[], Any], share: bool) -> Any:
