@@ -15,6 +15,11 @@ ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "over
                  "ate_sweep", "pose_options")
 
 
+#: data-parallel: how long a rank waits for the others (rows with fewer pairs per step than processes, the
+#: supervised fine-tune and the overlays run on rank 0 alone)
+COLLECTIVE_TIMEOUT_S = 6 * 3600.0
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="report folder (report.md, report.json, plots, overlays, rows/, runs/, "
                    "run.json: docs/run-folders.md)")
@@ -70,7 +75,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="without a supervised checkpoint: fine-tune the pretrained one this many steps on the "
                         "adapt scenes' labels as the upper bound (0: skip the row)")
     p.add_argument("--seed", type=int, default=0, help="benchmark seed (scene layouts)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (per process when data-parallel: "
+                   "`torchrun --nproc-per-node N -m adapt.cli compare ...`, docs/scale-out.md)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -130,29 +136,36 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
+
     import torch
 
+    from adapt.mvss import distributed
     from adapt.mvss.compare import run_compare
-    from adapt.mvss.distributed import launched_world
     from adapt.mvss.report import write_report
-    from mvss_geo.errors import ConfigError
 
-    if launched_world()[1] > 1:
-        raise ConfigError("mvss compare runs in one process (its rows are single-process adaptations); start it "
-                          "without torchrun, or use `torchrun ... -m adapt.cli adapt` for one data-parallel run")
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
-    manifest = claim_run_dir(args, cfg)
+    # a process group only under torchrun (WORLD_SIZE > 1); the other ranks may wait long for rank 0 alone
+    distributed.init_from_env("cpu", timeout_s=COLLECTIVE_TIMEOUT_S)
+    writer = distributed.is_writer()
 
     def show(row: dict) -> None:
         h = row["heldout_scenes"]
         print(f"{row['name']:>28}: held-out Overlap F {h['overlap_f']:.1f}  Boundary F {h['boundary_f']:.1f}"
               + (f"  ATE {100 * row['ate_m']:.2f} cm" if row.get("ate_m") is not None else ""), flush=True)
 
-    with manifest:
-        report = run_compare(cfg, args.out, progress=not args.no_progress, on_row=show)
-        paths = write_report(report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    try:
+        manifest = distributed.on_writer(lambda: claim_run_dir(args, cfg)) or contextlib.nullcontext()
+        with manifest:
+            report = run_compare(cfg, args.out, progress=writer and not args.no_progress, on_row=show)
+            paths = distributed.on_writer(lambda: write_report(
+                report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:])))
+    finally:
+        distributed.shutdown()
+    if not writer:
+        return 0
     t = report["targets"].get("heldout_scenes", {})
     rec = t.get("overlap_f_gap_recovered")
     print(f"held-out: gap recovered {'n/a' if rec is None else f'{100 * rec:.0f} %'}, "
