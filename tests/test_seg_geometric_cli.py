@@ -116,3 +116,23 @@ def test_pretrain_from_weights_on_the_clutter_domain(tmp_path, capsys):
     assert not all(torch.equal(moved[k], start[k]) for k in start)
     assert main(common + ["--init", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "c.pt")]) == 1
     assert "missing.pt" in capsys.readouterr().err
+
+
+def test_pretrain_renders_the_scenes_of_several_data_seeds(tmp_path, capsys):
+    from adapt.cli import main
+    from adapt.train_seg import SegSamples, render_samples
+
+    common = ["pretrain", "--domain", "clutter", "--scenes", "1", "--views", "2", "--render-size", "64x48",
+              "--size", "32x24", "--batch-size", "2", "--steps", "1"]
+    cache = tmp_path / "two.npz"
+    assert main(common + ["--data-seed", "4", "7", "--cache", str(cache), "--out", str(tmp_path / "a.pt")]) == 0
+    both = SegSamples.load(cache)
+    parts = [render_samples("clutter", 1, 2, seed=s, size=(32, 24), render_size=(64, 48), progress=False)
+             for s in (4, 7)]
+    assert len(both) == 4 and both.names[0].startswith("seed_4/") and both.names[2].startswith("seed_7/")
+    assert (both.labels[:2] == parts[0].labels).all() and (both.labels[2:] == parts[1].labels).all()
+    assert not (parts[0].labels == parts[1].labels).all()               # the seeds' layouts differ
+    # the cache remembers its seeds; a seed given twice would repeat its scenes
+    assert main(common + ["--data-seed", "4", "--cache", str(cache), "--out", str(tmp_path / "b.pt")]) == 1
+    assert main(common + ["--data-seed", "4", "4", "--out", str(tmp_path / "c.pt")]) == 1
+    assert "given twice" in capsys.readouterr().err

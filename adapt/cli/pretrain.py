@@ -37,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="use every N-th frame of each --data scene")
     p.add_argument("--scenes", type=int, default=600, help="scenes to render on the fly")
     p.add_argument("--views", type=int, default=4, help="views per rendered scene")
-    p.add_argument("--data-seed", type=int, default=0, help="seed of the rendered scenes (as mvss synth --seed)")
+    p.add_argument("--data-seed", type=int, nargs="+", default=[0], metavar="SEED",
+                   help="seed(s) of the rendered scenes (as mvss synth --seed); several seeds: --scenes layouts of each")
     p.add_argument("--render-size", type=_size, default=(320, 240), help="ray-casting size of on-the-fly renders")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="SynthConfig option of the on-the-fly renders, e.g. --set textures=true")
@@ -70,11 +71,14 @@ def _samples(args: argparse.Namespace):
     from mvss_geo.errors import ConfigError
 
     overrides = parse_key_values(args.set, "--set")
+    if len(set(args.data_seed)) != len(args.data_seed):
+        raise ConfigError(f"--data-seed: a seed given twice ({args.data_seed}) would repeat its scenes")
     if args.data:
         split = args.split or ("train" if args.domain == "pretrain" else "adapt")
         key = {"data": str(Path(args.data).resolve()), "split": split, "every": args.every, "size": list(args.size)}
     else:
-        key = {"domain": args.domain, "scenes": args.scenes, "views": args.views, "seed": args.data_seed,
+        seeds = args.data_seed[0] if len(args.data_seed) == 1 else list(args.data_seed)   # one seed: old cache key
+        key = {"domain": args.domain, "scenes": args.scenes, "views": args.views, "seed": seeds,
                "render_size": list(args.render_size), "size": list(args.size), "overrides": overrides}
     if args.cache and Path(args.cache).is_file():
         meta_path = Path(args.cache + ".json")
@@ -86,8 +90,12 @@ def _samples(args: argparse.Namespace):
     if args.data:
         samples = dataset_samples(args.data, key["split"], args.size, args.every)
     else:
-        samples = render_samples(args.domain, args.scenes, args.views, args.data_seed, args.size,
-                                 args.render_size, overrides)
+        samples = None
+        for seed in args.data_seed:
+            part = render_samples(args.domain, args.scenes, args.views, seed, args.size, args.render_size, overrides)
+            if len(args.data_seed) > 1:
+                part.names = [f"seed_{seed}/{n}" for n in part.names]
+            samples = part if samples is None else samples.concat(part)
     if args.cache:
         from mvss_geo.io_utils import atomic_write_json
 
