@@ -104,13 +104,18 @@ def test_pretrain_from_weights_on_the_clutter_domain(tmp_path, capsys):
 
     torch.manual_seed(3)
     init = tmp_path / "init.pt"
-    save_checkpoint(init, build_network("small"), size=(32, 24))
+    tuned = {"kappa": 10.0, "merge_dist": 0.1, "min_valid_fraction": 0.5}
+    save_checkpoint(init, build_network("small"), size=(32, 24), clustering=tuned)
     common = ["pretrain", "--domain", "clutter", "--scenes", "1", "--views", "2", "--render-size", "64x48",
               "--size", "32x24", "--batch-size", "2", "--steps", "4"]
     assert main(common + ["--init", str(init), "--until", "0", "--out", str(tmp_path / "a.pt")]) == 0
     same = load_network(tmp_path / "a.pt").state_dict()
     start = load_network(init).state_dict()
     assert all(torch.equal(same[k], start[k]) for k in start)      # --until 0: the given weights, untouched
+    from adapt.checkpoint import read_checkpoint
+
+    kept = read_checkpoint(tmp_path / "a.pt")["segmenter"]["clustering"]
+    assert {k: kept[k] for k in tuned} == tuned                    # and their mean-shift options
     assert main(common + ["--init", str(init), "--until", "2", "--out", str(tmp_path / "b.pt")]) == 0
     moved = load_network(tmp_path / "b.pt").state_dict()
     assert not all(torch.equal(moved[k], start[k]) for k in start)

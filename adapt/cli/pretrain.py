@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--network", default="small", help="network configuration (small, ucn)")
     p.add_argument("--size", type=_size, default=(160, 120), help="network input size WxH")
     p.add_argument("--init", metavar="WEIGHTS", help="start from these weights (a checkpoint or exported weights of "
-                   "the same --network) instead of a random initialisation")
+                   "the same --network) instead of a random initialisation; their mean-shift options are kept")
     p.add_argument("--steps", type=int, default=cfg.steps, help="steps of the learning-rate schedule")
     p.add_argument("--until", type=int, default=None, metavar="STEP",
                    help="stop after this step of the --steps schedule (default: all of it); --resume continues")
@@ -117,15 +117,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(samples)} training images at {samples.size[0]}x{samples.size[1]} ({t_data:.0f} s to prepare)")
     torch.manual_seed(args.seed)
     net = build_network(args.network)
+    clustering = None
     if args.init and not args.resume:
-        from adapt.checkpoint import load_network
+        from adapt.checkpoint import load_network, read_checkpoint
 
         net = load_network(args.init, net)
+        clustering = read_checkpoint(args.init)["segmenter"]["clustering"]   # kept unless --tune-on replaces them
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       augment=not args.no_augment, checkpoint_every=args.checkpoint_every)
     meta = {"command": "mvss pretrain", "domain": args.domain, "data": key, "init": args.init,
             "created": time.strftime("%Y-%m-%d %H:%M:%S")}
-    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta, until=args.until)
+    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, clustering=clustering,
+                             meta=meta, until=args.until)
     print(f"{res.steps_done} steps in {res.seconds:.0f} s ({res.skipped_steps} skipped), "
           f"final loss {res.last_loss:.4f}; checkpoint {args.out}")
     if args.tune_on:
