@@ -145,15 +145,40 @@ def test_pretrain_from_weights_on_the_clutter_domain(tmp_path, capsys):
 
     torch.manual_seed(3)
     init = tmp_path / "init.pt"
-    save_checkpoint(init, build_network("small"), size=(32, 24))
+    tuned = {"kappa": 10.0, "merge_dist": 0.1, "min_valid_fraction": 0.5}
+    save_checkpoint(init, build_network("small"), size=(32, 24), clustering=tuned)
     common = ["pretrain", "--domain", "clutter", "--scenes", "1", "--views", "2", "--render-size", "64x48",
               "--size", "32x24", "--batch-size", "2", "--steps", "4"]
     assert main(common + ["--init", str(init), "--until", "0", "--out", str(tmp_path / "a.pt")]) == 0
     same = load_network(tmp_path / "a.pt").state_dict()
     start = load_network(init).state_dict()
     assert all(torch.equal(same[k], start[k]) for k in start)      # --until 0: the given weights, untouched
+    from adapt.checkpoint import read_checkpoint
+
+    kept = read_checkpoint(tmp_path / "a.pt")["segmenter"]["clustering"]
+    assert {k: kept[k] for k in tuned} == tuned                    # and their mean-shift options
     assert main(common + ["--init", str(init), "--until", "2", "--out", str(tmp_path / "b.pt")]) == 0
     moved = load_network(tmp_path / "b.pt").state_dict()
     assert not all(torch.equal(moved[k], start[k]) for k in start)
     assert main(common + ["--init", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "c.pt")]) == 1
     assert "missing.pt" in capsys.readouterr().err
+
+
+def test_pretrain_renders_the_scenes_of_several_data_seeds(tmp_path, capsys):
+    from adapt.cli import main
+    from adapt.train_seg import SegSamples, render_samples
+
+    common = ["pretrain", "--domain", "clutter", "--scenes", "1", "--views", "2", "--render-size", "64x48",
+              "--size", "32x24", "--batch-size", "2", "--steps", "1"]
+    cache = tmp_path / "two.npz"
+    assert main(common + ["--data-seed", "4", "7", "--cache", str(cache), "--out", str(tmp_path / "a.pt")]) == 0
+    both = SegSamples.load(cache)
+    parts = [render_samples("clutter", 1, 2, seed=s, size=(32, 24), render_size=(64, 48), progress=False)
+             for s in (4, 7)]
+    assert len(both) == 4 and both.names[0].startswith("seed_4/") and both.names[2].startswith("seed_7/")
+    assert (both.labels[:2] == parts[0].labels).all() and (both.labels[2:] == parts[1].labels).all()
+    assert not (parts[0].labels == parts[1].labels).all()               # the seeds' layouts differ
+    # the cache remembers its seeds; a seed given twice would repeat its scenes
+    assert main(common + ["--data-seed", "4", "--cache", str(cache), "--out", str(tmp_path / "b.pt")]) == 1
+    assert main(common + ["--data-seed", "4", "4", "--out", str(tmp_path / "c.pt")]) == 1
+    assert "given twice" in capsys.readouterr().err

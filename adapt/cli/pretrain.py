@@ -37,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="use every N-th frame of each --data scene")
     p.add_argument("--scenes", type=int, default=600, help="scenes to render on the fly")
     p.add_argument("--views", type=int, default=4, help="views per rendered scene")
-    p.add_argument("--data-seed", type=int, default=0, help="seed of the rendered scenes (as mvss synth --seed)")
+    p.add_argument("--data-seed", type=int, nargs="+", default=[0], metavar="SEED",
+                   help="seed(s) of the rendered scenes (as mvss synth --seed); several seeds: --scenes layouts of each")
     p.add_argument("--render-size", type=_size, default=(320, 240), help="ray-casting size of on-the-fly renders")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="SynthConfig option of the on-the-fly renders, e.g. --set textures=true")
@@ -45,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--network", default="small", help="network configuration (small, ucn)")
     p.add_argument("--size", type=_size, default=(160, 120), help="network input size WxH")
     p.add_argument("--init", metavar="WEIGHTS", help="start from these weights (a checkpoint or exported weights of "
-                   "the same --network) instead of a random initialisation")
+                   "the same --network) instead of a random initialisation; their mean-shift options are kept")
     p.add_argument("--steps", type=int, default=cfg.steps, help="steps of the learning-rate schedule")
     p.add_argument("--until", type=int, default=None, metavar="STEP",
                    help="stop after this step of the --steps schedule (default: all of it); --resume continues")
@@ -70,11 +71,14 @@ def _samples(args: argparse.Namespace):
     from mvss_geo.errors import ConfigError
 
     overrides = parse_key_values(args.set, "--set")
+    if len(set(args.data_seed)) != len(args.data_seed):
+        raise ConfigError(f"--data-seed: a seed given twice ({args.data_seed}) would repeat its scenes")
     if args.data:
         split = args.split or ("train" if args.domain == "pretrain" else "adapt")
         key = {"data": str(Path(args.data).resolve()), "split": split, "every": args.every, "size": list(args.size)}
     else:
-        key = {"domain": args.domain, "scenes": args.scenes, "views": args.views, "seed": args.data_seed,
+        seeds = args.data_seed[0] if len(args.data_seed) == 1 else list(args.data_seed)   # one seed: old cache key
+        key = {"domain": args.domain, "scenes": args.scenes, "views": args.views, "seed": seeds,
                "render_size": list(args.render_size), "size": list(args.size), "overrides": overrides}
     if args.cache and Path(args.cache).is_file():
         meta_path = Path(args.cache + ".json")
@@ -86,8 +90,12 @@ def _samples(args: argparse.Namespace):
     if args.data:
         samples = dataset_samples(args.data, key["split"], args.size, args.every)
     else:
-        samples = render_samples(args.domain, args.scenes, args.views, args.data_seed, args.size,
-                                 args.render_size, overrides)
+        samples = None
+        for seed in args.data_seed:
+            part = render_samples(args.domain, args.scenes, args.views, seed, args.size, args.render_size, overrides)
+            if len(args.data_seed) > 1:
+                part.names = [f"seed_{seed}/{n}" for n in part.names]
+            samples = part if samples is None else samples.concat(part)
     if args.cache:
         from mvss_geo.io_utils import atomic_write_json
 
@@ -109,15 +117,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(samples)} training images at {samples.size[0]}x{samples.size[1]} ({t_data:.0f} s to prepare)")
     torch.manual_seed(args.seed)
     net = build_network(args.network)
+    clustering = None
     if args.init and not args.resume:
-        from adapt.checkpoint import load_network
+        from adapt.checkpoint import load_network, read_checkpoint
 
         net = load_network(args.init, net)
+        clustering = read_checkpoint(args.init)["segmenter"]["clustering"]   # kept unless --tune-on replaces them
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       augment=not args.no_augment, checkpoint_every=args.checkpoint_every)
     meta = {"command": "mvss pretrain", "domain": args.domain, "data": key, "init": args.init,
             "created": time.strftime("%Y-%m-%d %H:%M:%S")}
-    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, meta=meta, until=args.until)
+    res = train_segmentation(net, samples, cfg, out=args.out, resume=args.resume, clustering=clustering,
+                             meta=meta, until=args.until)
     print(f"{res.steps_done} steps in {res.seconds:.0f} s ({res.skipped_steps} skipped), "
           f"final loss {res.last_loss:.4f}; checkpoint {args.out}")
     if args.tune_on:
