@@ -13,39 +13,30 @@ worst and mean over all of them. `-o KEY=VALUE` overrides a `GeometricSegmenter`
 from __future__ import annotations
 
 import argparse
-import functools
-import json
 
 import numpy as np
 
 
 def label_quality(domain: str, seed: int, every: int, options: dict) -> dict[str, tuple[float, float]]:
     """{split: (Overlap F, Boundary F)} of the geometric pseudo-labels of the benchmark's views."""
-    import adapt.mvss.pseudo as pseudo
     from adapt.checkpoint import DEFAULT_WEIGHTS, load_segmenter
     from adapt.mvss.compare import CompareConfig, render_benchmark
     from adapt.mvss.pseudo_labels import geometric_segments
     from adapt.mvss.views import prepare_views
-    from mvss_geo.geometric_segmenter import GeometricSegmenter
     from mvss_geo.metrics.segmentation import segmentation_prf
 
     size = load_segmenter(DEFAULT_WEIGHTS).size
     adapted, heldout = render_benchmark(CompareConfig(seed=seed, domain=domain))
-    default = pseudo.GeometricSegmenter
-    pseudo.GeometricSegmenter = functools.partial(GeometricSegmenter, **options)
-    try:
-        out = {}
-        for split, sequences in (("adapted", adapted), ("heldout", heldout)):
-            scores = []
-            for si, seq in enumerate(sequences):
-                views = prepare_views(seq, si, list(range(0, len(seq), every)), size, seed=0)
-                labels = geometric_segments(views, 0)
-                scores += [segmentation_prf(v.labels, labels[k]) for k, v in views.items()]
-            out[split] = (100 * float(np.mean([s.overlap_f for s in scores])),
-                          100 * float(np.mean([s.boundary_f for s in scores])))
-        return out
-    finally:
-        pseudo.GeometricSegmenter = default
+    out = {}
+    for split, sequences in (("adapted", adapted), ("heldout", heldout)):
+        scores = []
+        for si, seq in enumerate(sequences):
+            views = prepare_views(seq, si, list(range(0, len(seq), every)), size, seed=0)
+            labels = geometric_segments(views, 0, **options)
+            scores += [segmentation_prf(v.labels, labels[k]) for k, v in views.items()]
+        out[split] = (100 * float(np.mean([s.overlap_f for s in scores])),
+                      100 * float(np.mean([s.boundary_f for s in scores])))
+    return out
 
 
 def main() -> None:

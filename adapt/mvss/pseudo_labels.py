@@ -66,8 +66,9 @@ def network_clusters(views: dict, network: torch.nn.Module, clustering, seed: in
     return out
 
 
-def geometric_segments(views: dict, seed: int) -> dict[Key, np.ndarray]:
-    return {k: geometric_pseudo_labels(v.depth, v.K, seed=_frame_seed(seed, k) % 2**31) for k, v in views.items()}
+def geometric_segments(views: dict, seed: int, **segmenter_options) -> dict[Key, np.ndarray]:
+    return {k: geometric_pseudo_labels(v.depth, v.K, seed=_frame_seed(seed, k) % 2**31, **segmenter_options)
+            for k, v in views.items()}
 
 
 def compute_labels(config: AdaptConfig, views: dict, network: torch.nn.Module, clustering, poses,
