@@ -152,7 +152,8 @@ def make_batch(samples: SegSamples, idx: np.ndarray, augment: bool, gen: torch.G
             K[flip, 0, 2] = (W - 1) - K[flip, 0, 2]
     depth = torch.where(depth > 0, depth, torch.zeros_like(depth))
     rgb = rgb - torch.from_numpy(PIXEL_MEAN_RGB).view(1, 3, 1, 1)
-    return {"rgb": rgb.contiguous(), "xyz": backproject_torch(depth, K), "valid": depth > 0, "labels": labels}
+    return {"rgb": rgb.contiguous(), "xyz": backproject_torch(depth, K), "valid": depth > 0, "labels": labels,
+            "K": K}
 
 
 def step_generator(seed: int, step: int) -> torch.Generator:
@@ -379,21 +380,34 @@ def choose_clustering(base: dict, items: list, grid: Optional[list[dict]] = None
     labels, by mean Overlap F (ties: the earlier option). items: (labels H x W, embeddings C x h x w, valid
     h x w); clusters are resized to the labels' size. Returns (best options, [(options, overlap F,
     boundary F)] for the whole grid)."""
+    return best_clustering(base, clustering_scores(base, items, grid), grid)
+
+
+def clustering_scores(base: dict, items: list, grid: Optional[list[dict]] = None) -> np.ndarray:
+    """items x grid options x (Overlap F, Boundary F) of the clusters of each item (see `choose_clustering`)."""
     from adapt.clustering import drop_low_valid, mean_shift_cluster
     from mvss_geo.metrics import segmentation_prf
 
-    table, shifted = [], {}
-    for opts in grid or TUNE_GRID:
+    out = np.zeros((len(items), len(grid or TUNE_GRID), 2))
+    shifted: dict = {}
+    for g, opts in enumerate(grid or TUNE_GRID):
         full = {**base, **opts}
         # the valid-depth share only filters the clusters: shift the seeds once per other option set
         key = tuple(sorted((k, v) for k, v in full.items() if k != "min_valid_fraction"))
         if key not in shifted:
             shifted[key] = [mean_shift_cluster(e, v, **{**full, "min_valid_fraction": 0.0}) for _, e, v in items]
-        scores = [segmentation_prf(lab, resize_nearest(drop_low_valid(c, v, full["min_valid_fraction"]).numpy()
-                                                       .astype(np.int32), (lab.shape[1], lab.shape[0])))
-                  for c, (lab, _, v) in zip(shifted[key], items)]
-        table.append((full, float(np.mean([s.overlap_f for s in scores])),
-                      float(np.mean([s.boundary_f for s in scores]))))
+        for i, (c, (lab, _, v)) in enumerate(zip(shifted[key], items)):
+            s = segmentation_prf(lab, resize_nearest(drop_low_valid(c, v, full["min_valid_fraction"]).numpy()
+                                                     .astype(np.int32), (lab.shape[1], lab.shape[0])))
+            out[i, g] = s.overlap_f, s.boundary_f
+    return out
+
+
+def best_clustering(base: dict, scores: np.ndarray, grid: Optional[list[dict]] = None) -> tuple[dict, list]:
+    """(best options, table) of `choose_clustering` from its per-item `clustering_scores`."""
+    table = []
+    for g, opts in enumerate(grid or TUNE_GRID):
+        table.append(({**base, **opts}, float(np.mean(scores[:, g, 0])), float(np.mean(scores[:, g, 1]))))
         log.info("clustering %s: Overlap F %.3f, Boundary F %.3f", opts, table[-1][1], table[-1][2])
     best = max(range(len(table)), key=lambda i: (table[i][1], -i))
     return table[best][0], table

@@ -122,7 +122,9 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
     start = torch.load(pretrained)
     assert any(not torch.equal(w1[k], start[k]) for k in w1)                       # it trained
     for k in w1:
-        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
+        # Adam turns float-level differences of near-zero gradients into differences far below one step
+        # (lr 1e-3): 5e-5 absolute
+        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=5e-5), (k, (w1[k] - w2[k]).abs().max())
     # rank 0 wrote the whole step: every pair of the global batch, in schedule order, and the same losses
     r1, r2 = read_log(one / "log.jsonl"), read_log(two / "log.jsonl")
     assert _strip(r1) == _strip(r2) and all(len(r["pairs"]) == 3 for r in r2)
@@ -138,6 +140,9 @@ def test_two_processes_train_the_single_process_weights_and_resume_after_a_kille
     s1, s2 = (json.loads((d / "summary.json").read_text()) for d in (one, two))
     for key in ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total"):
         assert s1[key] == s2[key], key
+    # the clustering tune, its views split over the ranks, chooses what one process chooses
+    assert s1["clustering"] is not None and s1["clustering"] == s2["clustering"]
+    assert s2["clustering_agreement"] == pytest.approx(s1["clustering_agreement"], abs=1e-6)
 
 
 def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained, tmp_path):
@@ -148,7 +153,9 @@ def test_two_processes_with_per_step_pseudo_labels_match_one_process(pretrained,
     _launch(tmp_path / "two", pretrained, changes=changes)
     w1, w2 = _weights(tmp_path / "one"), _weights(tmp_path / "two")
     for k in w1:
-        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=1e-6), k
+        # Adam turns float-level differences of near-zero gradients into differences far below one step
+        # (lr 1e-3): 5e-5 absolute
+        assert torch.allclose(w1[k], w2[k], rtol=1e-4, atol=5e-5), (k, (w1[k] - w2[k]).abs().max())
     assert _strip(read_log(tmp_path / "one" / "log.jsonl")) == _strip(read_log(tmp_path / "two" / "log.jsonl"))
 
 
@@ -211,7 +218,7 @@ def test_replay_shares_of_the_rank_blocks_sum_to_the_one_process_loss_and_gradie
 
     torch.manual_seed(0)
     net = build_network("small", widths=(8, 16, 16, 16))
-    replay = Replay(1, 4, SIZE, seed=3)
+    replay = Replay(1, 4, SIZE, seed=3, table_repaint=0.5)   # as the default recipe
     # few pixels per cluster: every cluster draws, so a block must repeat the draws of the images before it
     replay.loss_config = dataclasses.replace(replay.loss_config, max_pixels=40)
 

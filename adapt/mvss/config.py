@@ -19,7 +19,7 @@ TEACHERS = ("frozen", "ema", "student")
 PAPER_OVERRIDES = {
     "schedule": "paper", "pairs_per_step": 1, "epochs": 1.0, "steps": None, "warmup_steps": 0,
     "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network", "w_inter": 0.0,
-    "replay_images": 0, "tune_clustering": False,
+    "replay_images": 0, "tune_clustering": False, "table_repaint": 0.0,
     "dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
 }
 
@@ -84,6 +84,8 @@ class AdaptConfig:
     replay_images: int = 4             # pretrain-domain images trained with their labels in every step (0: off)
     replay_weight: float = 1.0         # weight of their (pretraining) loss against the MVSS losses
     replay_scenes: int = 16            # pretrain scenes rendered for the replay pool (x 4 views)
+    table_repaint: float = 0.5         # share of the replayed images whose table is repainted with a random texture
+                                       # (adapt.mvss.repaint)
     # --- optimiser: Adam, linear warm-up then cosine decay to lr * lr_final_fraction
     lr: float = 1e-3
     warmup_steps: int = 10
@@ -121,6 +123,8 @@ class AdaptConfig:
         if self.replay_images < 0 or self.replay_weight < 0 or self.replay_scenes < 1:
             bad(f"replay_images ({self.replay_images}) and replay_weight ({self.replay_weight}) must be >= 0, "
                 f"replay_scenes ({self.replay_scenes}) >= 1")
+        if not 0.0 <= self.table_repaint <= 1.0:
+            bad(f"table_repaint must be in [0, 1], got {self.table_repaint}")
         if self.fusion_rounds < 1:
             bad(f"fusion_rounds must be >= 1, got {self.fusion_rounds}")
         if self.w_intra_background < 0 or self.background_ignore_above_m < 0:

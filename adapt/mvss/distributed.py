@@ -515,6 +515,20 @@ def map_sequences(fn: Callable[[int], Any], lengths: list[int]) -> list:
     return [out[i] for i in range(len(lengths))]
 
 
+def map_items(fn: Callable[[list], np.ndarray], items: list) -> np.ndarray:
+    """fn(items) (an array with one row per item); data-parallel: each rank runs fn on every world-size-th
+    item and the rows are gathered back into item order on every rank."""
+    dp = _CURRENT
+    if dp is None or len(items) < 2:
+        return fn(items)
+    mine = list(range(dp.rank, len(items), dp.world_size))
+    parts = dp.gather_or_raise(lambda: (mine, fn([items[i] for i in mine]) if mine else None))
+    rows: dict = {}
+    for idx, arr in parts:
+        rows.update({i: arr[j] for j, i in enumerate(idx)})
+    return np.stack([rows[i] for i in range(len(items))])
+
+
 def evaluate(segmenter, sequences, every: int = 1, max_frames: Optional[int] = None):
     """`adapt.mvss.evaluate.evaluate_run` of every sequence; data-parallel: each rank scores its share of
     the sequences (the network is the same on every rank) and the per-image scores are gathered in

@@ -11,9 +11,11 @@ from __future__ import annotations
 import functools
 from typing import Optional
 
+import numpy as np
 import torch
 
 from adapt.losses import sample_cluster_pixels, ucn_losses
+from adapt.mvss.repaint import repaint_table, table_region
 from adapt.train_seg import TrainConfig, batch_indices, make_batch, render_samples, step_generator
 
 
@@ -28,9 +30,11 @@ def _pool(scenes: int, views: int, size: tuple[int, int], seed: int):
 class Replay:
     """`scenes` x `views` pretrain-domain frames rendered once at the network size (W, H)."""
 
-    def __init__(self, scenes: int, views: int, size: tuple[int, int], seed: int = 0) -> None:
+    def __init__(self, scenes: int, views: int, size: tuple[int, int], seed: int = 0,
+                 table_repaint: float = 0.0) -> None:
         self.samples = _pool(int(scenes), int(views), (int(size[0]), int(size[1])), int(seed))
         self.seed = seed
+        self.table_repaint = float(table_repaint)
         self.loss_config = TrainConfig()
 
     def loss(self, network: torch.nn.Module, step: int, images: int, part: Optional[slice] = None) -> torch.Tensor:
@@ -43,6 +47,8 @@ class Replay:
         gen = step_generator(self.seed + 7, step)
         # the whole batch is augmented on every rank: its draws come first from gen, in image order
         batch = make_batch(self.samples, batch_indices(len(self.samples), images, self.seed, step), True, gen)
+        if self.table_repaint > 0:
+            batch["rgb"] = repaint_batch(batch, self.table_repaint, np.random.default_rng([self.seed, step, 13]))
         device = next(network.parameters()).device
         batch = {k: v.to(device) for k, v in batch.items()}
         if part is None:
@@ -62,3 +68,17 @@ class Replay:
         n_all = int(labelled.sum())
         share = float(labelled[part].sum()) / n_all if n_all else 0.0
         return (c.intra_weight * intra + c.inter_weight * inter) * share
+
+
+def repaint_batch(batch: dict, share: float, rng: np.random.Generator) -> torch.Tensor:
+    """The colour of a replay batch with the labelled table of about `share` of its images repainted
+    (adapt.mvss.repaint)."""
+    rgb = batch["rgb"].clone()
+    for b in range(len(rgb)):
+        if rng.random() >= share:
+            continue
+        mask, points = table_region(batch["xyz"][b].numpy().transpose(1, 2, 0), batch["valid"][b].numpy(),
+                                    batch["labels"][b].numpy(), batch["K"][b].numpy().astype(np.float64),
+                                    seed=int(rng.integers(2**31)))
+        rgb[b] = repaint_table(rgb[b], points, mask, rng)
+    return rgb

@@ -177,7 +177,7 @@ class MVSSTrainer:
         if config.replay_images > 0:
             from adapt.mvss.replay import Replay
 
-            self.replay = Replay(config.replay_scenes, 4, self.size, config.seed)
+            self.replay = Replay(config.replay_scenes, 4, self.size, config.seed, config.table_repaint)
         self.views: dict[tuple[int, int], View] = {}
         self.cached_labels: dict[tuple[int, int], np.ndarray] = {}
         self.labels_round = -1
@@ -424,24 +424,30 @@ class MVSSTrainer:
         network agree best (mean Overlap F) with the cached pseudo-labels of up to `max_views` views spread
         over the video; None without cached pseudo-labels. The network decides how it embeds the target,
         the pseudo-labels (label-free) decide how those embeddings are cut into objects."""
-        from adapt.train_seg import choose_clustering
+        from adapt.train_seg import best_clustering, clustering_scores
 
         keys = [k for k in sorted(self.cached_labels) if (self.cached_labels[k] > 0).any()]
         if not keys:
             return None
         keys = [keys[i] for i in np.unique(np.linspace(0, len(keys) - 1, min(max_views, len(keys))).astype(int))]
-        was_training = self.network.training
-        self.network.eval()
-        try:
-            items = []
-            for s in range(0, len(keys), 8):
-                ks = keys[s:s + 8]
-                emb = self.network(torch.stack([self.views[k].rgb for k in ks]),
-                                   torch.stack([self.views[k].xyz for k in ks])).cpu()
-                items += [(self.cached_labels[k], emb[j], self.views[k].valid.cpu()) for j, k in enumerate(ks)]
-        finally:
-            self.network.train(was_training)
-        best, table = choose_clustering(base, items)
+
+        def score(ks: list) -> np.ndarray:
+            was_training = self.network.training
+            self.network.eval()
+            try:
+                items = []
+                for s in range(0, len(ks), 8):
+                    batch = ks[s:s + 8]
+                    with torch.no_grad():
+                        emb = self.network(torch.stack([self.views[k].rgb for k in batch]),
+                                           torch.stack([self.views[k].xyz for k in batch])).cpu()
+                    items += [(self.cached_labels[k], emb[j], self.views[k].valid.cpu()) for j, k in enumerate(batch)]
+            finally:
+                self.network.train(was_training)
+            return clustering_scores(base, items)
+
+        # data-parallel: each rank scores a share of the views
+        best, table = best_clustering(base, distributed.map_items(score, keys))
         return best, max(t[1] for t in table)
 
     # -------------------------------------------------------- resume state
