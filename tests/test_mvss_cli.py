@@ -209,6 +209,28 @@ def test_compare_row_switches():
     assert "mvss-posegraph-paper" in names and "mvss-posegraph-nodense" in names
     names = [n for n, _ in row_plan(build_config(c.parse_args(["--out", "x", "--no-paper-row", "--no-ablation"])))]
     assert not any(n.endswith(("-paper", "-nodense")) for n in names)
+    plan = dict(row_plan(build_config(c.parse_args(["--out", "x", "--repeats", "3", "--adapt-option", "seed=4"]))))
+    assert plan["mvss-posegraph-seed5"]["seed"] == 5 and plan["mvss-posegraph-seed6"]["seed"] == 6
+    assert "mvss-posegraph-seed4" not in plan and "seed" not in plan["mvss-posegraph"]   # seed 4 from --adapt-option
+
+
+def test_compare_targets_of_repeats_are_their_mean_with_the_range():
+    from adapt.mvss.compare import CompareConfig, targets
+
+    def row(name, of, bf):
+        s = {"overlap_f": of, "boundary_f": bf}
+        return {"name": name, "heldout_scenes": s, "adapted_scenes": s, "run": {"pairs_per_second": 1.0,
+                                                                                 "peak_rss_mb": 1.0, "seconds_by_stage": {}}}
+
+    rows = [row("pretrained", 60, 20), row("supervised", 80, 60), row("mvss-posegraph", 70, 40),
+            row("mvss-posegraph-seed1", 64, 30), row("mvss-posegraph-gap3", 10, 10)]
+    t = targets(rows, CompareConfig(repeats=2))["heldout_scenes"]
+    assert t["repeats"] == 2 and t["overlap_f_mean"] == 67 and t["boundary_f_mean"] == 35
+    assert t["overlap_f_gap_recovered"] == pytest.approx(0.35)
+    assert t["overlap_f_gap_recovered_range"] == pytest.approx([0.2, 0.5])
+    assert t["boundary_f_gap_recovered"] == pytest.approx(0.375) and t["overlap_f_change"] == 7
+    one = targets(rows[:3], CompareConfig())["heldout_scenes"]
+    assert one["overlap_f_gap_recovered"] == pytest.approx(0.5) and "overlap_f_gap_recovered_range" not in one
 
 
 def test_compare_learning_curve_matches_the_uninterrupted_pass(tmp_path, tiny_ckpt):

@@ -12,7 +12,7 @@ OUTPUTS = {"out": "folder"}
 #: CompareConfig keys that only choose which rows run: a finished row stays valid when they change
 #: (adapt.mvss.compare resumes row by row), so a rerun with other values resumes the folder
 ROW_LIST_KEYS = ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "in_memory_scenes",
-                 "ate_sweep", "pose_options")
+                 "ate_sweep", "pose_options", "repeats")
 
 
 #: data-parallel: how long a rank waits for the others (rows with fewer pairs per step than processes, the
@@ -55,6 +55,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--in-memory-scenes", type=int, default=None,
                    help="with more adapt scenes than this (sequential order) each scene is rendered when used "
                         "instead of all up front, so memory does not grow with the scenes (default 16)")
+    p.add_argument("--repeats", type=positive_int, default=None,
+                   help="adapt the default MVSS row N times with adaptation seeds SEED..SEED+N-1 (SEED: "
+                        "--adapt-option seed=, 0): the targets are computed on their mean, with the range of "
+                        "single seeds (held-out F moves with the adaptation's seed); default 1")
     p.add_argument("--no-ablation", action="store_true", help="skip the MVSS-without-dense-loss row")
     p.add_argument("--no-paper-row", action="store_true",
                    help="skip the row of MVSS as published (AdaptConfig.paper(), default pose source)")
@@ -87,7 +91,8 @@ def build_config(args: argparse.Namespace):
                 "paper_row": not args.no_paper_row,
                 "weights": args.weights, "supervised_weights": args.supervised_weights,
                 "supervised_steps": args.supervised_steps}
-    for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames", "in_memory_scenes"):
+    for name in ("adapt_scenes", "heldout_scenes", "frames", "eval_every", "eval_max_frames", "in_memory_scenes",
+                 "repeats"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
     if args.render_size:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,7 @@ class CompareConfig:
     ate_poses: tuple[str, ...] = ("rgbd", "icp", "kiss", "model")  # tracked for the ATE table only (no adaptation)
     curve: tuple[int, ...] = ()  # held-out F of the default MVSS row after this many adapted scenes (learning curve)
     in_memory_scenes: int = 16   # more adapt scenes (sequential order): render each on use instead of all up front
+    repeats: int = 1             # the default MVSS row adapted this many times, adaptation seeds seed+0..seed+N-1
 
     @classmethod
     def full(cls, **kw) -> "CompareConfig":
@@ -215,6 +217,9 @@ def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
     for a in cfg.ate_sweep:
         rows.append((f"mvss-gt-ate{a:g}cm", {"pose": "gt", "pose_options": {"ate_m": a / 100.0, "seed": cfg.seed}}))
     default = {"pose": cfg.default_pose, "pose_options": dict(cfg.pose_options.get(cfg.default_pose, {}))}
+    base_seed = int(cfg.adapt.get("seed", AdaptConfig().seed))
+    for k in range(1, cfg.repeats):
+        rows.append((f"mvss-{cfg.default_pose}-seed{base_seed + k}", {**default, "seed": base_seed + k}))
     if cfg.paper_row:
         rows.append((f"mvss-{cfg.default_pose}-paper", {**default, **PAPER_OVERRIDES}))
     if cfg.no_dense:
@@ -324,7 +329,7 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
     """What a finished row depends on: a row stays valid when only the list of rows changes
     (and only the supervised row depends on the supervised checkpoint)."""
     d = cfg.to_dict()
-    for k in ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "ate_sweep"):
+    for k in ("poses", "gaps", "no_dense", "paper_row", "default_pose", "overlays", "ate_poses", "ate_sweep", "repeats"):
         d.pop(k)
     pose = name[len("mvss-"):].split("-")[0] if name.startswith("mvss-") else None
     d["pose_options"] = d["pose_options"].get(pose, {}) if pose else {}
@@ -447,23 +452,43 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
     return row
 
 
+def repeat_rows(rows: list[dict], cfg: CompareConfig) -> list[dict]:
+    """The default MVSS row and its repeats with other adaptation seeds (`CompareConfig.repeats`)."""
+    name = f"mvss-{cfg.default_pose}"
+    return [r for r in rows if r["name"] == name or re.fullmatch(re.escape(name) + r"-seed\d+", r["name"])]
+
+
 def targets(rows: list[dict], cfg: CompareConfig) -> dict:
-    """The issue's targets on held-out scenes: gap recovered, boundary change, geometric vs gt pose."""
+    """The targets per split: Overlap-F gap recovered, Overlap / Boundary F change against the pretrained
+    network, the default pose source against ground-truth poses. With repeats, of the repeats' mean
+    Overlap / Boundary F, with the lowest and highest gap recovered of a single repeat."""
     by = {r["name"]: r for r in rows}
     out: dict = {}
     pre, sup = by.get("pretrained"), by.get("supervised")
-    mv, gt = by.get(f"mvss-{cfg.default_pose}"), by.get("mvss-gt")
+    reps, gt = repeat_rows(rows, cfg), by.get("mvss-gt")
     for split in ("heldout_scenes", "adapted_scenes"):
         t: dict = {}
-        if pre and sup and mv:
+        if reps:
+            of = [r[split]["overlap_f"] for r in reps]
+            bf = [r[split]["boundary_f"] for r in reps]
+            t["repeats"] = len(reps)
+            if len(reps) > 1:
+                t["overlap_f_mean"], t["boundary_f_mean"] = float(np.mean(of)), float(np.mean(bf))
+        if pre and sup and reps:
             gap = sup[split]["overlap_f"] - pre[split]["overlap_f"]
-            t["overlap_f_gap_recovered"] = (mv[split]["overlap_f"] - pre[split]["overlap_f"]) / gap if gap > 0 else None
-        if pre and mv:
-            t["boundary_f_change"] = mv[split]["boundary_f"] - pre[split]["boundary_f"]
-            t["overlap_f_change"] = mv[split]["overlap_f"] - pre[split]["overlap_f"]
-        if mv and gt:
-            t["geometric_minus_gt_overlap_f"] = mv[split]["overlap_f"] - gt[split]["overlap_f"]
+            share = [(f - pre[split]["overlap_f"]) / gap if gap > 0 else None for f in of]
+            t["overlap_f_gap_recovered"] = (float(np.mean(of)) - pre[split]["overlap_f"]) / gap if gap > 0 else None
+            if len(reps) > 1 and gap > 0:
+                t["overlap_f_gap_recovered_range"] = [min(share), max(share)]
+            bgap = sup[split]["boundary_f"] - pre[split]["boundary_f"]
+            t["boundary_f_gap_recovered"] = (float(np.mean(bf)) - pre[split]["boundary_f"]) / bgap if bgap > 0 else None
+        if pre and reps:
+            t["boundary_f_change"] = float(np.mean(bf)) - pre[split]["boundary_f"]
+            t["overlap_f_change"] = float(np.mean(of)) - pre[split]["overlap_f"]
+        if reps and gt:
+            t["geometric_minus_gt_overlap_f"] = reps[0][split]["overlap_f"] - gt[split]["overlap_f"]
         out[split] = t
+    mv = reps[0] if reps else None
     if mv:
         out["pairs_per_second"] = mv["run"]["pairs_per_second"]
         out["peak_rss_mb"] = mv["run"]["peak_rss_mb"]

@@ -275,11 +275,18 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
             ms = "" if a["ms_per_frame"] is None else f"{a['ms_per_frame']:.0f}"
             md.append(f"| {a['pose']} | {ate} | {100 * a['reliable_share']:.0f} % | {ms} |")
     md += ["", "## Targets", ""]
+    def pct(x: Optional[float]) -> str:
+        return "n/a" if x is None else f"{100 * x:.0f} %"
+
     for split in ("heldout_scenes", "adapted_scenes"):
         tt = t.get(split, {})
-        rec = tt.get("overlap_f_gap_recovered")
-        md.append(f"- {split.replace('_', ' ')}: Overlap-F gap recovered "
-                  f"{'n/a' if rec is None else f'{100 * rec:.0f} %'}; "
+        spread = tt.get("overlap_f_gap_recovered_range")
+        repeats = ""
+        if spread:
+            repeats = (f" (mean of {tt['repeats']} adaptation seeds: Overlap F {tt['overlap_f_mean']:.1f}, Boundary F "
+                       f"{tt['boundary_f_mean']:.1f}; a single seed {pct(spread[0])} to {pct(spread[1])})")
+        md.append(f"- {split.replace('_', ' ')}: Overlap-F gap recovered {pct(tt.get('overlap_f_gap_recovered'))}"
+                  f"{repeats}; Boundary-F gap recovered {pct(tt.get('boundary_f_gap_recovered'))}; "
                   f"Overlap F change {tt.get('overlap_f_change', float('nan')):+.1f}; "
                   f"Boundary F change {tt.get('boundary_f_change', float('nan')):+.1f}; "
                   f"{default_pose} minus gt poses {tt.get('geometric_minus_gt_overlap_f', float('nan')):+.1f} F points")
