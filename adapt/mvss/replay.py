@@ -3,8 +3,10 @@
 The pretrained network was trained on the synthetic `pretrain` domain with UCN's losses. Adapting it
 to one video with pseudo-labels moves it away from what it knew; replaying a small batch of that
 domain's rendered, labelled images with the same supervised losses (intra + inter, as pretraining,
-with its augmentation) at every step keeps it there. This uses labels of the *pretraining* domain only,
-never of the video adapted on. Deterministic for (seed, step).
+with its augmentation) at every step keeps it there. In a share of them (`table_repaint`) the table is
+repainted with a random texture (adapt.mvss.repaint): the pretraining domain's tables are plain, a new
+scene's table rarely is. This uses labels of the *pretraining* domain only, never of the video adapted
+on. Deterministic for (seed, step).
 """
 from __future__ import annotations
 

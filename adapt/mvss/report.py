@@ -1,6 +1,7 @@
 """Report of `mvss compare`: Markdown + JSON + PNG plots, and segmentation overlays."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Optional
 
@@ -156,10 +157,12 @@ def plot_curve(rows: list[dict], path: Path) -> None:
 
 
 def f_vs_ate_rows(rows: list[dict]) -> tuple[list[dict], list[dict]]:
-    """(sweep rows: ground truth + controlled error, sorted by ATE; real pose-source rows) of a report."""
+    """(sweep rows: ground truth + controlled error, sorted by ATE; real pose-source rows) of a report.
+    Every row of the sweep has the same adaptation seed: repeats with other seeds (-seedK) are left out."""
     sweep = sorted([r for r in rows if r["name"] == "mvss-gt" or "-ate" in r["name"]], key=lambda r: r["ate_m"] or 0)
     real = [r for r in rows if r["name"].startswith("mvss-") and r["name"] != "mvss-gt" and "-ate" not in r["name"]
-            and r.get("ate_m") is not None and not any(x in r["name"] for x in ("-gap", "-nodense", "-paper"))]
+            and r.get("ate_m") is not None and not any(x in r["name"] for x in ("-gap", "-nodense", "-paper"))
+            and not re.search(r"-seed\d+$", r["name"])]
     return sweep, real
 
 
