@@ -268,3 +268,19 @@ def test_long_sequential_benchmarks_render_scenes_on_use():
         for i in range(3):
             assert np.array_equal(lazy_seq[i].rgb, seq[i].rgb) and np.array_equal(lazy_seq[i].labels, seq[i].labels)
     assert len(RenderedScene._last) == 1
+
+
+def test_a_finished_row_of_other_adaptation_options_is_not_reused(tmp_path):
+    from adapt.mvss.compare import CompareConfig, _finished_row, _row_key, row_config
+
+    cfg = CompareConfig()
+    overrides = {"pose": "posegraph", "pose_options": {}}
+    path = tmp_path / "mvss-posegraph.json"
+    row = {"name": "mvss-posegraph", "row_key": _row_key(cfg, "mvss-posegraph"),
+           "adapt_config": row_config(cfg, overrides).to_dict()}
+    path.write_text(json.dumps(row))
+    assert _finished_row(path, cfg, "mvss-posegraph", overrides) is not None
+    # the same command after a default of the code changed (here: as if the saved row had another lr)
+    path.write_text(json.dumps({**row, "adapt_config": {**row["adapt_config"], "lr": 1.0}}))
+    assert _finished_row(path, cfg, "mvss-posegraph", overrides) is None
+    assert _finished_row(path, cfg, "pretrained") is None      # another row's key

@@ -251,7 +251,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
     rows = []
     for name, overrides in row_plan(cfg):
         path = out_dir / "rows" / f"{name}.json"
-        done = distributed.from_writer(lambda: _finished_row(path, cfg, name))
+        done = distributed.from_writer(lambda: _finished_row(path, cfg, name, overrides))
         if done is not None:
             rows.append(done)
             continue
@@ -288,13 +288,18 @@ def row_config(cfg: CompareConfig, overrides: dict) -> AdaptConfig:
     return AdaptConfig.from_dict({**AdaptConfig().to_dict(), **cfg.adapt, **overrides, "checkpoint_every": 0})
 
 
-def _finished_row(path: Path, cfg: CompareConfig, name: str) -> Optional[dict]:
-    """The row saved at `path` when it was made with the settings of `cfg`, else None."""
+def _finished_row(path: Path, cfg: CompareConfig, name: str, overrides: Optional[dict] = None) -> Optional[dict]:
+    """The row saved at `path` when it was made with the settings of `cfg` and, for an MVSS row, with the
+    same effective AdaptConfig (a changed default of the code is a changed row), else None."""
     if not path.is_file():
         return None
     row = json.loads(path.read_text())
     key = json.loads(json.dumps(_row_key(cfg, name)))   # as saved: tuples are lists in JSON
-    return row if row.get("row_key") == key else None
+    if row.get("row_key") != key:
+        return None
+    if overrides is not None and row.get("adapt_config") != json.loads(json.dumps(row_config(cfg, overrides).to_dict())):
+        return None
+    return row
 
 
 def ate_only(cfg: CompareConfig, sequences, out_dir: Path) -> list[dict]:

@@ -82,9 +82,9 @@ class AdaptConfig:
     tune_clustering: bool = True
     # --- replay against forgetting (adapt.mvss.replay): labelled pretrain-domain images, never the video's
     replay_images: int = 4             # pretrain-domain images trained with their labels in every step (0: off)
-    replay_weight: float = 1.0         # weight of their (pretraining) loss against the MVSS losses
+    replay_weight: float = 2.0         # weight of their (pretraining) loss against the MVSS losses
     replay_scenes: int = 16            # pretrain scenes rendered for the replay pool (x 4 views)
-    table_repaint: float = 0.5         # share of the replayed images whose table is repainted with a random texture
+    table_repaint: float = 1.0         # share of the replayed images whose table is repainted with a random texture
                                        # (adapt.mvss.repaint)
     # --- optimiser: Adam, linear warm-up then cosine decay to lr * lr_final_fraction
     lr: float = 1e-3
