@@ -218,7 +218,7 @@ def test_replay_shares_of_the_rank_blocks_sum_to_the_one_process_loss_and_gradie
 
     torch.manual_seed(0)
     net = build_network("small", widths=(8, 16, 16, 16))
-    replay = Replay(1, 4, SIZE, seed=3, table_repaint=0.5)   # as the default recipe
+    replay = Replay(1, 4, SIZE, seed=3, table_repaint=0.5)   # repaint on, for some of the images
     # few pixels per cluster: every cluster draws, so a block must repeat the draws of the images before it
     replay.loss_config = dataclasses.replace(replay.loss_config, max_pixels=40)
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -459,8 +458,10 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
 
 def repeat_rows(rows: list[dict], cfg: CompareConfig) -> list[dict]:
     """The default MVSS row and its repeats with other adaptation seeds (`CompareConfig.repeats`)."""
+    from adapt.mvss.report import is_repeat_row
+
     name = f"mvss-{cfg.default_pose}"
-    return [r for r in rows if r["name"] == name or re.fullmatch(re.escape(name) + r"-seed\d+", r["name"])]
+    return [r for r in rows if r["name"] == name or is_repeat_row(r["name"], name)]
 
 
 def targets(rows: list[dict], cfg: CompareConfig) -> dict:

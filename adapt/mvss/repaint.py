@@ -1,12 +1,13 @@
-"""Table repainting: the adapted video's table shown to the network with random textures.
+"""Table repainting: labelled training images shown with their table in random textures.
 
-An adaptation watches one video, i.e. one table. On a table with another texture (a checker board, a
-wood grain) the adapted network's embeddings of that texture spread and mean shift cuts the table into
-false objects. Repainting, in some of a step's training images, the pixels that the pseudo-labels call
-background *and* that lie on the view's table plane with a random pattern teaches that a planar surface
-under the objects is background whatever it looks like. The pattern is a function of each pixel's 3D
-point (so it follows the plane in perspective, as a real texture does); the original brightness is kept
-as shading. Label-free: only the pseudo-labels and the depth decide which pixels are repainted.
+An adaptation watches one video, i.e. one table, and its replayed pretraining images all have plain
+tables. On a table with another texture (a checker board, a wood grain) the adapted network's embeddings
+of that texture spread and mean shift cuts the table into false objects. Repainting the pixels that an
+image's labels call background *and* that lie on its table plane with a random pattern teaches that a
+planar surface under the objects is background whatever it looks like. The pattern is a function of
+each pixel's 3D point (so it follows the plane in perspective, as a real texture does); the original
+brightness is kept as shading. Used on the replayed pretrain-domain images (adapt.mvss.replay), whose
+labels are that domain's own, never the video's.
 """
 from __future__ import annotations
 

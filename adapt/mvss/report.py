@@ -12,6 +12,12 @@ from mvss_geo.io_utils import atomic_imwrite, atomic_write_json, atomic_write_te
 KEYS = ("overlap_p", "overlap_r", "overlap_f", "boundary_p", "boundary_r", "boundary_f")
 
 
+def is_repeat_row(name: str, of: Optional[str] = None) -> bool:
+    """Whether row `name` repeats row `of` (None: any MVSS row) with another adaptation seed: `OF-seedK`
+    (`CompareConfig.repeats`)."""
+    return re.fullmatch((re.escape(of) if of else r"mvss-.+") + r"-seed\d+", name) is not None
+
+
 # ------------------------------------------------------------------ overlays
 def colorize(labels: np.ndarray) -> np.ndarray:
     """H x W labels -> H x W x 3 uint8, a fixed colour per label id, background black, ignore grey."""
@@ -162,7 +168,7 @@ def f_vs_ate_rows(rows: list[dict]) -> tuple[list[dict], list[dict]]:
     sweep = sorted([r for r in rows if r["name"] == "mvss-gt" or "-ate" in r["name"]], key=lambda r: r["ate_m"] or 0)
     real = [r for r in rows if r["name"].startswith("mvss-") and r["name"] != "mvss-gt" and "-ate" not in r["name"]
             and r.get("ate_m") is not None and not any(x in r["name"] for x in ("-gap", "-nodense", "-paper"))
-            and not re.search(r"-seed\d+$", r["name"])]
+            and not is_repeat_row(r["name"])]
     return sweep, real
 
 
