@@ -17,6 +17,7 @@ keeps this under a few tens of milliseconds on a CPU.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional
 
 import torch
@@ -64,6 +65,56 @@ def merge_seeds(Z: torch.Tensor, merge_dist: float = 0.04) -> torch.Tensor:
     return torch.unique(lab, return_inverse=True)[1]
 
 
+@dataclass
+class ShiftedSeeds:
+    """Steps 1-3 and the nearest seed of every pixel (step 5 before the merge): all that a merge distance
+    does not change, so that several merge distances can cut one shift (`cut_seeds`)."""
+
+    seeds: torch.Tensor     # M x C shifted seeds
+    nearest: torch.Tensor   # n long: the nearest seed of every pixel (-1: non-finite embedding)
+    shape: tuple[int, int]  # H, W
+
+
+def shift_pixels(emb: torch.Tensor, kappa: float = 20.0, num_seeds: int = 100, iters: int = 10,
+                 max_shift_pixels: int = 2000, seed: int = 0) -> Optional[ShiftedSeeds]:
+    """Steps 1-3 of `mean_shift_cluster` and each pixel's nearest seed; None when no embedding is finite.
+    Runs on the CPU wherever `emb` is (the same labels whichever device embedded the image)."""
+    C, H, W = emb.shape
+    n = H * W
+    X = emb.detach().cpu().reshape(C, n).t().float()
+    finite = torch.isfinite(X).all(dim=1)
+    X = F.normalize(torch.where(finite.unsqueeze(1), X, torch.zeros_like(X)), p=2, dim=1)
+    gen = torch.Generator().manual_seed(int(seed))
+    pool = torch.nonzero(finite, as_tuple=False).squeeze(1)
+    if pool.numel() == 0:
+        return None
+    if pool.numel() > max_shift_pixels:
+        pool = pool[torch.randperm(pool.numel(), generator=gen)[:max_shift_pixels]]
+    Xs = X[pool]
+    Z = shift_seeds(Xs, Xs[farthest_point_seeds(Xs, num_seeds, gen)], kappa, iters)
+    nearest = torch.empty(n, dtype=torch.long)
+    for s in range(0, n, 65536):  # in chunks to bound memory at full resolution
+        nearest[s:s + 65536] = torch.argmax(X[s:s + 65536] @ Z.t(), dim=1)
+    nearest[~finite] = -1
+    return ShiftedSeeds(Z, nearest, (H, W))
+
+
+def cut_seeds(shifted: Optional[ShiftedSeeds], shape: tuple[int, int], valid: Optional[torch.Tensor] = None,
+              merge_dist: float = 0.04, min_valid_fraction: float = 0.8,
+              min_pixels: Optional[int] = None) -> torch.Tensor:
+    """Steps 4-6 of `mean_shift_cluster` on the seeds of `shift_pixels` -> H x W long labels."""
+    H, W = shape
+    n = H * W
+    if shifted is None:
+        return torch.zeros(H, W, dtype=torch.long)
+    valid_flat = torch.ones(n, dtype=torch.bool) if valid is None else valid.reshape(n).bool().cpu()
+    if min_pixels is None:
+        min_pixels = max(5, int(round(5e-4 * n)))
+    seed_label = merge_seeds(shifted.seeds, merge_dist)
+    labels = torch.where(shifted.nearest >= 0, seed_label[shifted.nearest.clamp(min=0)], shifted.nearest)
+    return relabel_clusters(labels, valid_flat, min_valid_fraction, min_pixels).reshape(H, W)
+
+
 def mean_shift_cluster(
     emb: torch.Tensor,
     valid: Optional[torch.Tensor] = None,
@@ -89,30 +140,8 @@ def mean_shift_cluster(
     Returns:
         HxW long labels: 0 background, 1..N objects by decreasing size.
     """
-    C, H, W = emb.shape
-    n = H * W
-    X = emb.detach().reshape(C, n).t().float()
-    finite = torch.isfinite(X).all(dim=1)
-    X = F.normalize(torch.where(finite.unsqueeze(1), X, torch.zeros_like(X)), p=2, dim=1)
-    valid_flat = torch.ones(n, dtype=torch.bool) if valid is None else valid.reshape(n).bool().cpu()
-    if min_pixels is None:
-        min_pixels = max(5, int(round(5e-4 * n)))
-    gen = torch.Generator().manual_seed(int(seed))
-    pool = torch.nonzero(finite, as_tuple=False).squeeze(1)
-    if pool.numel() == 0:
-        return torch.zeros(H, W, dtype=torch.long)
-    if pool.numel() > max_shift_pixels:
-        pool = pool[torch.randperm(pool.numel(), generator=gen)[:max_shift_pixels]]
-    Xs = X[pool]
-    Z = Xs[farthest_point_seeds(Xs, num_seeds, gen)]
-    Z = shift_seeds(Xs, Z, kappa, iters)
-    seed_label = merge_seeds(Z, merge_dist)
-    # every pixel takes the label of its nearest seed (in chunks to bound memory at full resolution)
-    labels = torch.empty(n, dtype=torch.long)
-    for s in range(0, n, 65536):
-        labels[s:s + 65536] = seed_label[torch.argmax(X[s:s + 65536] @ Z.t(), dim=1)]
-    labels[~finite] = -1
-    return relabel_clusters(labels, valid_flat, min_valid_fraction, min_pixels).reshape(H, W)
+    shifted = shift_pixels(emb, kappa, num_seeds, iters, max_shift_pixels, seed)
+    return cut_seeds(shifted, tuple(emb.shape[1:]), valid, merge_dist, min_valid_fraction, min_pixels)
 
 
 def relabel_clusters(

@@ -71,22 +71,29 @@ class Segmenter:
         return self.embed_tensors(batch["rgb"], batch["xyz"])
 
     def embed_tensors(self, rgb: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        """Embeddings of a batch, on the network's device (the inputs are moved there)."""
+        device = next(self.network.parameters()).device
         was_training = self.network.training
         self.network.eval()
         try:
             with torch.no_grad():
-                return self.network(rgb, xyz)
+                return self.network(rgb.to(device), xyz.to(device))
         finally:
             self.network.train(was_training)
 
     def cluster(self, emb: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """CxHxW embeddings (+ HxW valid mask) -> HxW long labels at the same size."""
-        return mean_shift_cluster(emb, valid, **self.clustering.to_dict())
+        return mean_shift_cluster(emb.cpu(), valid, **self.clustering.to_dict())
+
+    def to(self, device: str) -> "Segmenter":
+        """Move the network to `device` ("cpu", "cuda", "cuda:N"); clustering stays on the CPU."""
+        self.network.to(torch_device(device))
+        return self
 
     def segment_batch(self, frames: Sequence[RGBDFrame]) -> list[np.ndarray]:
         """Label images (HxW int32, 0 background, 1..N) of several frames, each at its own full resolution."""
         batch = frames_to_batch(frames, self.size)
-        emb = self.embed_tensors(batch["rgb"], batch["xyz"])
+        emb = self.embed_tensors(batch["rgb"], batch["xyz"]).cpu()  # mean shift runs on the CPU
         out = []
         for b, frame in enumerate(frames):
             lab = self.cluster(emb[b], batch["valid"][b]).numpy().astype(np.int32)
@@ -96,3 +103,19 @@ class Segmenter:
     def segment(self, frame: RGBDFrame) -> np.ndarray:
         """HxW int32 labels of one frame at its full resolution (nearest upsampling): 0 background, 1..N objects."""
         return self.segment_batch([frame])[0]
+
+
+def torch_device(name: str) -> torch.device:
+    """torch.device of a `--device` value, with a clear error for a CUDA device this machine lacks."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"--device {name!r}: not a device: use cpu, cuda or cuda:N") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"--device {name}: no CUDA device available")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ConfigError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s)")
+    elif device.type != "cpu":
+        raise ConfigError(f"--device {name}: not supported: use cpu, cuda or cuda:N")
+    return device

@@ -385,18 +385,25 @@ def choose_clustering(base: dict, items: list, grid: Optional[list[dict]] = None
 
 def clustering_scores(base: dict, items: list, grid: Optional[list[dict]] = None) -> np.ndarray:
     """items x grid options x (Overlap F, Boundary F) of the clusters of each item (see `choose_clustering`)."""
-    from adapt.clustering import drop_low_valid, mean_shift_cluster
+    from adapt.clustering import cut_seeds, drop_low_valid, shift_pixels
     from mvss_geo.metrics import segmentation_prf
 
     out = np.zeros((len(items), len(grid or TUNE_GRID), 2))
     shifted: dict = {}
+    cut: dict = {}
     for g, opts in enumerate(grid or TUNE_GRID):
         full = {**base, **opts}
-        # the valid-depth share only filters the clusters: shift the seeds once per other option set
-        key = tuple(sorted((k, v) for k, v in full.items() if k != "min_valid_fraction"))
+        # the merge distance and the valid-depth share do not change the shift: shift once per other option set,
+        # cut once per merge distance, and filter the cut's clusters by each valid-depth share
+        shift_opts = {k: full[k] for k in ("kappa", "num_seeds", "iters", "max_shift_pixels", "seed")}
+        key = tuple(sorted(shift_opts.items()))
         if key not in shifted:
-            shifted[key] = [mean_shift_cluster(e, v, **{**full, "min_valid_fraction": 0.0}) for _, e, v in items]
-        for i, (c, (lab, _, v)) in enumerate(zip(shifted[key], items)):
+            shifted[key] = [shift_pixels(e, **shift_opts) for _, e, _ in items]
+        cut_key = (key, full["merge_dist"], full["min_pixels"])
+        if cut_key not in cut:
+            cut[cut_key] = [cut_seeds(sh, tuple(e.shape[1:]), v, full["merge_dist"], 0.0, full["min_pixels"])
+                            for sh, (_, e, v) in zip(shifted[key], items)]
+        for i, (c, (lab, _, v)) in enumerate(zip(cut[cut_key], items)):
             s = segmentation_prf(lab, resize_nearest(drop_low_valid(c, v, full["min_valid_fraction"]).numpy()
                                                      .astype(np.int32), (lab.shape[1], lab.shape[0])))
             out[i, g] = s.overlap_f, s.boundary_f

@@ -14,6 +14,12 @@ from mvss_geo.run_manifest import MANIFEST_NAME, read_manifest
 from odometry.cli import main as odometry
 
 
+def torch_cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
 def snapshot(path):
     """{relative path: bytes} of a file or of every file under a folder."""
     if path.is_file():
@@ -421,3 +427,18 @@ def test_odometry_eval_on_a_published_reference_with_a_repeated_time_reads_as_ev
     ape.process_data((ref, e))
     assert res["matched_poses"] == ref.num_poses
     assert res["ate_m"]["rmse"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-6)
+
+
+@pytest.mark.skipif(torch_cuda_available(), reason="this machine has a CUDA device")
+def test_device_without_cuda_is_refused_before_any_work(seq, tiny_ckpt, tmp_path, capsys):
+    out = tmp_path / "seg"
+    assert mvss(["segment", str(seq), "--weights", str(tiny_ckpt), "--out", str(out), "--device", "cuda"]) == 1
+    assert "--device cuda: no CUDA device available" in error_line(capsys) and not out.exists()
+    assert mvss(["segment", str(seq), "--weights", str(tiny_ckpt), "--out", str(out), "--device", "tpu"]) == 1
+    assert "--device 'tpu': not a device: use cpu, cuda" in error_line(capsys) and not out.exists()
+    assert mvss(["segment", str(seq), "--weights", str(tiny_ckpt), "--out", str(out), "--device", "meta"]) == 1
+    assert "--device meta: not supported" in error_line(capsys) and not out.exists()
+    assert mvss(["compare", "--out", str(tmp_path / "cmp"), "--device", "cuda:1"]) == 1
+    assert "no CUDA device available" in error_line(capsys) and not (tmp_path / "cmp").exists()
+    assert mvss(["segment", str(seq), "--weights", str(tiny_ckpt), "--out", str(out), "--device", "cpu"]) == 0
+    assert len(list((out / "labels").glob("*.png"))) == 4

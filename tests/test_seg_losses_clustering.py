@@ -1,6 +1,8 @@
 """Losses on hand-made embeddings and mean-shift clustering on planted clusters."""
 import math
 
+import numpy as np
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -120,3 +122,29 @@ def test_drop_low_valid_equals_clustering_with_the_valid_share():
             assert torch.equal(drop_low_valid(raw, valid, share), direct)
             dropped += int(raw.max() - direct.max())
     assert dropped > 0  # the filter acted
+
+
+def test_tune_scores_equal_clustering_with_each_option():
+    """The tune shifts once per kappa and cuts once per merge distance: its scores are those of clustering
+    with every option of the grid directly."""
+    from adapt.clustering import mean_shift_cluster
+    from adapt.train_seg import TUNE_GRID, clustering_scores
+    from mvss_geo.metrics import segmentation_prf
+
+    gen = torch.Generator().manual_seed(1)
+    items = []
+    for t in range(3):
+        centres = torch.nn.functional.normalize(torch.randn(5, 4, generator=gen), dim=1)
+        blocks = torch.randint(0, 5, (6, 8), generator=gen).repeat_interleave(3, 0).repeat_interleave(3, 1)
+        emb = centres[blocks].permute(2, 0, 1) + 0.15 * torch.randn(4, 18, 24, generator=gen)
+        valid = torch.rand(18, 24, generator=gen) > 0.25 * (blocks % 3)
+        items.append((blocks.numpy().astype(np.int32), emb, valid))
+    base = {"kappa": 20.0, "num_seeds": 20, "iters": 10, "merge_dist": 0.04, "min_valid_fraction": 0.8,
+            "min_pixels": 3, "max_shift_pixels": 2000, "seed": 0}
+    scores = clustering_scores(base, items)
+    assert scores.shape == (3, len(TUNE_GRID), 2)
+    for g, opts in enumerate(TUNE_GRID):
+        for i, (lab, emb, valid) in enumerate(items):
+            direct = mean_shift_cluster(emb, valid, **{**base, **opts}).numpy().astype(np.int32)
+            assert scores[i, g, 0] == segmentation_prf(lab, direct).overlap_f
+    assert len({round(float(s), 6) for s in scores[:, :, 0].ravel()}) > 3  # the options differ

@@ -125,12 +125,11 @@ def run(args: argparse.Namespace) -> int:
     from adapt.checkpoint import load_segmenter
     from adapt.mvss import distributed
     from adapt.mvss.trainer import adapt
-    from mvss_geo.errors import ConfigError
+    from adapt.segmenter import torch_device
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"--device {args.device}: no CUDA device available")
+    torch_device(args.device)
     distributed.init_from_env(args.device)   # a process group only under torchrun (WORLD_SIZE > 1)
     writer = distributed.is_writer()
     try:

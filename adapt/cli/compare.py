@@ -81,6 +81,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="benchmark seed (scene layouts)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (per process when data-parallel: "
                    "`torchrun --nproc-per-node N -m adapt.cli compare ...`, docs/scale-out.md)")
+    p.add_argument("--device", default="cpu", help="where the networks adapt and segment: cpu or cuda (cuda:N; "
+                   "data-parallel: each process on GPU LOCAL_RANK, backend nccl); mean shift and tracking run "
+                   "on the CPU")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -148,12 +151,14 @@ def run(args: argparse.Namespace) -> int:
     from adapt.mvss import distributed
     from adapt.mvss.compare import run_compare
     from adapt.mvss.report import write_report
+    from adapt.segmenter import torch_device
 
     if args.threads:
         torch.set_num_threads(args.threads)
     cfg = build_config(args)
     # a process group only under torchrun (WORLD_SIZE > 1); the other ranks may wait long for rank 0 alone
-    distributed.init_from_env("cpu", timeout_s=COLLECTIVE_TIMEOUT_S)
+    torch_device(args.device)
+    distributed.init_from_env(args.device, timeout_s=COLLECTIVE_TIMEOUT_S)
     writer = distributed.is_writer()
 
     def show(row: dict) -> None:
@@ -164,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         manifest = distributed.on_writer(lambda: claim_run_dir(args, cfg)) or contextlib.nullcontext()
         with manifest:
-            report = run_compare(cfg, args.out, progress=writer and not args.no_progress, on_row=show)
+            report = run_compare(cfg, args.out, progress=writer and not args.no_progress, on_row=show,
+                                 device=args.device)
             paths = distributed.on_writer(lambda: write_report(
                 report, args.out, command="mvss " + " ".join(shlex.quote(a) for a in sys.argv[1:])))
     finally:

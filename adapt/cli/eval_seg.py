@@ -19,6 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", help="row name in the printed table (default: method / weights)")
     p.add_argument("--json", help="write the scores (mean and per image) here")
     p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (net)")
+    p.add_argument("--device", default="cpu", help="where the network runs (net): cpu or cuda (cuda:N)")
     p.add_argument("--cluster", action="append", default=[], metavar="KEY=VALUE",
                    help="override a mean-shift option of the checkpoint (kappa, merge_dist, min_valid_fraction, ...)")
 
@@ -37,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
         seqs = [open_sequence(root)]
     from mvss_geo.command_line import parse_key_values
 
-    seg = make_segmenter(args.method, args.weights, args.threads, parse_key_values(args.cluster, "--cluster"))
+    seg = make_segmenter(args.method, args.weights, args.threads, parse_key_values(args.cluster, "--cluster"),
+                         device=args.device)
     res = evaluate_segmenter(seg, seqs, args.every, args.max_frames)
     name = args.name or (args.method if args.method == "geometric" else Path(args.weights or "seg_small_pretrain.pt").stem)
     print(f"{res.scores.n_images} images of {len(seqs)} scene(s), split {args.split}, "

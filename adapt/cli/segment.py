@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--every", type=positive_int, default=1, help="segment every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many frames")
     p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (net)")
+    p.add_argument("--device", default="cpu", help="where the network runs (net): cpu or cuda (cuda:N); "
+                   "mean-shift clustering runs on the CPU")
 
 
 def weights_input(weights: Optional[str]) -> dict:
@@ -39,10 +41,12 @@ def weights_input(weights: Optional[str]) -> dict:
     return file_input(weights)
 
 
-def make_segmenter(method: str, weights: str | None, threads: int = 1, clustering: dict | None = None):
+def make_segmenter(method: str, weights: str | None, threads: int = 1, clustering: dict | None = None,
+                   device: str = "cpu"):
     """The segmenter of --method/--weights (shared with eval-seg); imports torch only for the network.
 
     clustering: mean-shift options overriding the checkpoint's (e.g. {"min_valid_fraction": 0.5}).
+    device: where the network runs (--device).
     """
     if method == "geometric":
         from mvss_geo.geometric_segmenter import GeometricSegmenter
@@ -53,7 +57,7 @@ def make_segmenter(method: str, weights: str | None, threads: int = 1, clusterin
     from adapt.checkpoint import load_segmenter
 
     torch.set_num_threads(max(1, threads))
-    return load_segmenter(weights, **(clustering or {}))
+    return load_segmenter(weights, **(clustering or {})).to(device)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
     from mvss_geo.run_manifest import prepare_run_dir, sequence_fingerprint
     from mvss_geo.seg_eval import iter_frames, write_segmentation
 
+    if args.method == "net":
+        from adapt.segmenter import torch_device
+
+        torch_device(args.device)   # before the run folder is claimed
     options = {} if args.scene is None else {"scene": args.scene}
     seq = open_sequence(args.sequence, args.layout, **options, **reader_options(args.intrinsics))
     inputs = {"sequence": sequence_fingerprint(seq)}
@@ -74,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
                                 "layout": args.layout, "scene": args.scene},
                                overwrite=args.overwrite, info={"threads": args.threads})
     with manifest:
-        seg = make_segmenter(args.method, args.weights, args.threads)
+        seg = make_segmenter(args.method, args.weights, args.threads, device=args.device)
         n, objects, t_seg, no_depth, empty = 0, 0, 0.0, 0, 0
         total = len(range(0, len(seq), args.every))
         if args.max_frames is not None:

@@ -231,11 +231,15 @@ def row_plan(cfg: CompareConfig) -> list[tuple[str, Optional[dict]]]:
 
 
 def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
-                on_row: Optional[Callable[[dict], None]] = None) -> dict:
+                on_row: Optional[Callable[[dict], None]] = None, device: str = "cpu") -> dict:
     """Run every row of `cfg` (skipping rows already in OUT/rows) and return the report dict.
 
-    Data-parallel (torchrun): every rank returns the same report; `on_row` is called on rank 0 only."""
+    device: where the networks adapt and segment ("cpu", "cuda"); not part of a row's settings, so rows
+    finished on another device are reused. Data-parallel (torchrun): every rank returns the same report;
+    `on_row` is called on rank 0 only."""
     out_dir = Path(out_dir)
+    if distributed.current() is not None:   # data-parallel: this rank's device (its GPU LOCAL_RANK)
+        device = str(distributed.current().device)
 
     def start() -> None:
         (out_dir / "rows").mkdir(parents=True, exist_ok=True)
@@ -263,7 +267,7 @@ def run_compare(cfg: CompareConfig, out_dir: Path, progress: bool = False,
             sup = str(tuned)
         def run_row() -> dict:
             return _run_row(name, overrides, cfg, weights if name != "supervised" else sup,
-                            adapt_seqs, held_seqs, out_dir, progress)
+                            adapt_seqs, held_seqs, out_dir, progress, device)
 
         if overrides is not None and row_config(cfg, overrides).pairs_per_step < distributed.world_size():
             log.info("row %s: fewer pairs per step than processes: adapted by rank 0 alone", name)
@@ -362,7 +366,7 @@ def curve_milestones(cfg: CompareConfig, acfg: AdaptConfig, lengths: list[int]) 
 
 
 def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_seqs, held_seqs, run_dir: Path,
-                      trajectory_dir: Path, progress: bool):
+                      trajectory_dir: Path, progress: bool, device: str = "cpu"):
     """One adaptation pass, stopped at each milestone of `cfg.curve` to score the held-out scenes.
 
     Each stop leaves a checkpoint (adapt() writes one when a call ends), so the pass resumes and
@@ -384,14 +388,14 @@ def _adapt_with_curve(name, seg, acfg: AdaptConfig, cfg: CompareConfig, adapt_se
             raise ConfigError(f"mvss compare: {ckpt} is past the curve point at {n} steps ({done} done) but "
                               f"{curve_path} has no such point; delete {run_dir} to rerun the row")
         done = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, stop_after=n - done,
-                     meta=meta, trajectory_dir=trajectory_dir).steps
+                     meta=meta, trajectory_dir=trajectory_dir, device=device).steps
         h = summarize(distributed.evaluate(seg, held_seqs, cfg.eval_every, cfg.eval_max_frames))
         points.append({"scenes": k, "steps": n, "heldout_scenes": h})
         distributed.on_writer(lambda: atomic_write_json(curve_path, points))
         log.info("row %s: after %d scenes' share (%d steps) held-out Overlap F %.1f, Boundary F %.1f", name, k, n,
                  h["overlap_f"], h["boundary_f"])
     res = adapt(adapt_seqs, seg, acfg, out_dir=run_dir, resume=True, progress=progress, meta=meta,
-                trajectory_dir=trajectory_dir)
+                trajectory_dir=trajectory_dir, device=device)
     return res, points
 
 
@@ -410,8 +414,8 @@ def finetune_supervised(weights: str, sequences, steps: int, out: Path) -> Path:
 
 
 def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held_seqs, out_dir: Path,
-             progress: bool) -> dict:
-    seg = load_segmenter(weights)
+             progress: bool, device: str = "cpu") -> dict:
+    seg = load_segmenter(weights).to(device)
     row: dict = {"name": name, "weights": weights}
     before = None
     if cfg.overlays and overrides is not None:
@@ -424,11 +428,11 @@ def _run_row(name, overrides, cfg: CompareConfig, weights: str, adapt_seqs, held
         log.info("row %s: adapting over %d scenes", name, len(adapt_seqs))
         if cfg.curve and name == f"mvss-{cfg.default_pose}":
             res, curve = _adapt_with_curve(name, seg, acfg, cfg, adapt_seqs, held_seqs, out_dir / "runs" / name,
-                                           out_dir / "trajectories", progress)
+                                           out_dir / "trajectories", progress, device)
         else:
             res, curve = adapt(adapt_seqs, seg, acfg, out_dir=out_dir / "runs" / name, resume=True, progress=progress,
                                meta={"command": "mvss compare", "row": name},
-                               trajectory_dir=out_dir / "trajectories"), None
+                               trajectory_dir=out_dir / "trajectories", device=device), None
         row["adapt_config"] = acfg.to_dict()
         row["run"] = res.as_dict()
         if acfg.pose == "sfm":
