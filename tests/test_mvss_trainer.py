@@ -181,6 +181,13 @@ def test_sfm_pose_is_trained_jointly(scene, pretrained, tmp_path):
                                                      fresh.net.state_dict().values()))
 
 
+def test_sfm_on_a_gpu_device_is_refused_before_any_work(scene, pretrained, tmp_path):
+    cfg = AdaptConfig(**{**FAST, "pose": "sfm"}, pose_options={"size": [64, 48]}, steps=2)
+    with pytest.raises(ConfigError, match="pose network on the CPU only; use --device cpu"):
+        adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path / "run", device="cuda")
+    assert not (tmp_path / "run").exists()
+
+
 def test_sfm_provider_takes_size_loss_and_weights_from_an_exported_checkpoint(scene, tmp_path):
     """An `mvss export-pose` file (no mask decoder, its own size and loss) plugs into `--pose sfm`."""
     from adapt.mvss.sfm import SfMPairPoses

@@ -525,6 +525,9 @@ def adapt(
     dp = distributed.current()
     if dp is not None:
         device = str(dp.device)
+    if device is not None and torch.device(device).type != "cpu" and config.pose == "sfm":
+        raise ConfigError(f"adapt: --pose sfm trains its pose network on the CPU only; use --device cpu "
+                          f"(not {device}), or another --pose")
     if device is not None:
         segmenter.network.to(device)
     trainer = MVSSTrainer(segmenter, config)
