@@ -185,11 +185,14 @@ def bench_compare(args) -> int:
                     f"pairs_per_step={args.pairs_per_step}", "--threads", "1", "--no-progress"]
             runs[n] = compare_run(n, argv, args.timeout)
             print(json.dumps({k: v for k, v in runs[n].items() if k != "rows"}))
-    same = runs[1]["rows"] == runs[2]["rows"]
+    diffs = {f"{name}.{split}.{k}": abs(v - runs[2]["rows"][name][split][k])
+             for name, row in runs[1]["rows"].items() for split, scores in row.items() for k, v in scores.items()}
+    worst = max(diffs, key=diffs.get)
+    same = diffs[worst] == 0.0
     print(f"mvss compare ({len(runs[1]['rows'])} rows): wall 1 process {runs[1]['wall_s']:.1f} s, 2 processes "
           f"{runs[2]['wall_s']:.1f} s (ratio {runs[1]['wall_s'] / runs[2]['wall_s']:.2f}); CPU seconds "
           f"{runs[1]['cpu_s'][0]:.1f} vs {' + '.join(f'{c:.1f}' for c in runs[2]['cpu_s'])}; "
-          f"rows' scores {'identical' if same else 'DIFFER'}")
+          f"rows' scores {'identical' if same else f'DIFFER (largest: {worst} by {diffs[worst]:.3g} points)'}")
     return 0 if same else 1
 
 
