@@ -71,8 +71,7 @@ class ShiftedSeeds:
     does not change, so that several merge distances can cut one shift (`cut_seeds`)."""
 
     seeds: torch.Tensor     # M x C shifted seeds
-    nearest: torch.Tensor   # n long: the nearest seed of every pixel (-1: non-finite embedding)
-    shape: tuple[int, int]  # H, W
+    nearest: torch.Tensor   # H*W long: the nearest seed of every pixel (-1: non-finite embedding)
 
 
 def shift_pixels(emb: torch.Tensor, kappa: float = 20.0, num_seeds: int = 100, iters: int = 10,
@@ -96,7 +95,7 @@ def shift_pixels(emb: torch.Tensor, kappa: float = 20.0, num_seeds: int = 100, i
     for s in range(0, n, 65536):  # in chunks to bound memory at full resolution
         nearest[s:s + 65536] = torch.argmax(X[s:s + 65536] @ Z.t(), dim=1)
     nearest[~finite] = -1
-    return ShiftedSeeds(Z, nearest, (H, W))
+    return ShiftedSeeds(Z, nearest)
 
 
 def cut_seeds(shifted: Optional[ShiftedSeeds], shape: tuple[int, int], valid: Optional[torch.Tensor] = None,

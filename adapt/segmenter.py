@@ -83,7 +83,7 @@ class Segmenter:
 
     def cluster(self, emb: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """CxHxW embeddings (+ HxW valid mask) -> HxW long labels at the same size."""
-        return mean_shift_cluster(emb.cpu(), valid, **self.clustering.to_dict())
+        return mean_shift_cluster(emb, valid, **self.clustering.to_dict())   # on the CPU
 
     def to(self, device: str) -> "Segmenter":
         """Move the network to `device` ("cpu", "cuda", "cuda:N"); clustering stays on the CPU."""
@@ -93,7 +93,7 @@ class Segmenter:
     def segment_batch(self, frames: Sequence[RGBDFrame]) -> list[np.ndarray]:
         """Label images (HxW int32, 0 background, 1..N) of several frames, each at its own full resolution."""
         batch = frames_to_batch(frames, self.size)
-        emb = self.embed_tensors(batch["rgb"], batch["xyz"]).cpu()  # mean shift runs on the CPU
+        emb = self.embed_tensors(batch["rgb"], batch["xyz"])
         out = []
         for b, frame in enumerate(frames):
             lab = self.cluster(emb[b], batch["valid"][b]).numpy().astype(np.int32)
