@@ -320,10 +320,8 @@ def prepare(trainer, sequences, plan, cache_dir, progress: bool) -> None:
 def _prepare_pose_network(trainer, dp: DataParallel, sequences, first: int, cache_dir) -> None:
     """A pose network trained jointly (`--pose sfm`): rank 0 prepares it on the first sequence, as one
     process does (its optional self-training), and every rank starts from rank 0's weights; its gradients
-    are averaged before each optimiser step (`DataParallel.before_step`)."""
-    if dp.backend == "nccl":
-        raise ConfigError("data-parallel adapt: --pose sfm runs on the CPU (gloo) only: its pose network is not "
-                          "moved to the GPU; use --device cpu, or another --pose")
+    are averaged before each optimiser step (`DataParallel.before_step`). On the CPU only: `adapt` refuses a
+    GPU device with `--pose sfm` before it gets here."""
     def prepare_first() -> dict:
         t0 = time.perf_counter()
         trainer.poses.prepare(first, sequences[first], cache_dir)
