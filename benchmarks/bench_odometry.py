@@ -22,6 +22,14 @@ Sequences (comma-separated, or a preset):
   presets: windows = kitchen-0-99,kitchen-100-199,kitchen-200-299,kitchen-0-149,kitchen-150-299,kitchen;
            real = windows,tote; synthetic = synth,synth1,synth-fast,synth-repeat; all = real,synthetic
 
+`--agreement` adds, per sequence, the backends' agreement with each other and with the reference:
+ATE RMSE (SE(3)-aligned) and RPE per frame of every pair of trajectories. Estimators that agree with
+each other far better than with the reference show an error floor of the reference itself. Below it,
+each trajectory's own error is estimated from those distances alone (the "N-cornered hat" of clock
+comparisons: with independent errors, ATE(a, b)^2 ~ e_a^2 + e_b^2 for every pair, solved for e >= 0 by
+least squares), the reference's among them. Backends that share a front end (posegraph and fusion)
+have correlated errors and bias it: compare backends of different kinds (colour, depth, frame-to-model).
+
 fps = 1000 / mean ms per frame (posegraph's keyframes and its final Levenberg-Marquardt make the mean
 the honest throughput); speed/base = the baseline's mean ms / the backend's (>= 1: at least as fast).
 """
@@ -35,6 +43,7 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -125,7 +134,7 @@ def load_sequence(name: str, synth_dir: Path, quick: bool = False):
     return InMemorySequence(frames=frames, name=name)
 
 
-def run_one(seq, label: str) -> dict:
+def run_one(seq, label: str, keep_trajectory: bool = False) -> dict:
     from mvss_geo.errors import TrajectoryError
     from mvss_geo.metrics import ate, rpe
     from odometry.registry import create
@@ -148,7 +157,56 @@ def run_one(seq, label: str) -> dict:
             "ate_rmse_m": err[0], "ate_max_m": err[1], "rpe_trans_rmse_m": err[2],
             "rpe_rot_rmse_deg": err[3], "ms_median": float(np.median(ms)), "ms_mean": float(ms.mean()),
             "wall_s": wall, "unreliable": len(traj.unreliable),
-            "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20]}
+            "unreliable_frames": [(int(i), why) for i, why in traj.unreliable][:20],
+            **({"T_world_cam": traj.T_world_cam} if keep_trajectory else {})}
+
+
+def agreement(poses: dict[str, np.ndarray]) -> dict[str, dict[str, tuple[float, float]]]:
+    """{a: {b: (ATE rmse m, RPE trans rmse m per frame)}} of trajectory b against trajectory a, every pair."""
+    from mvss_geo.errors import TrajectoryError
+    from mvss_geo.metrics import ate, rpe
+
+    out: dict[str, dict[str, tuple[float, float]]] = {}
+    for a, Ta in poses.items():
+        out[a] = {}
+        for b, Tb in poses.items():
+            if a == b:
+                continue
+            try:
+                out[a][b] = (ate(Ta, Tb, align="se3").rmse, rpe(Ta, Tb, delta=1).trans.rmse)
+            except TrajectoryError:
+                out[a][b] = (float("nan"), float("nan"))
+    return out
+
+
+def own_errors(matrix: dict[str, dict[str, tuple[float, float]]]) -> dict[str, float]:
+    """Each trajectory's own ATE (m) estimated from the pairwise ATEs alone (N-cornered hat, see above):
+    non-negative least squares on ATE(a, b)^2 = e_a^2 + e_b^2 over every pair; needs 3 trajectories."""
+    from itertools import combinations
+
+    from scipy.optimize import nnls
+
+    names = [n for n in matrix if all(np.isfinite(matrix[n][m][0]) for m in matrix if m != n)]
+    if len(names) < 3:
+        return {}
+    pairs = list(combinations(range(len(names)), 2))
+    A = np.zeros((len(pairs), len(names)))
+    for r, (i, j) in enumerate(pairs):
+        A[r, [i, j]] = 1.0
+    b = np.array([matrix[names[i]][names[j]][0] ** 2 for i, j in pairs])
+    e2, _ = nnls(A, b)
+    return {n: float(np.sqrt(v)) for n, v in zip(names, e2)}
+
+
+def agreement_table(matrix: dict[str, dict[str, tuple[float, float]]], markdown: bool = False) -> str:
+    """ATE cm / RPE mm per frame between every pair (symmetric up to the alignment)."""
+    names = list(matrix)
+    cells = [[a, ""] + ["-" if a == b else f"{matrix[a][b][0] * 100:.2f} / {matrix[a][b][1] * 1000:.1f}"
+                        for b in names] for a in names]
+    own = own_errors(matrix)
+    if own:
+        cells.append(["own ATE (est.)", ""] + [f"{own[n] * 100:.2f}" if n in own else "-" for n in names])
+    return _fmt_table(["ATE cm / RPE mm", ""] + names, cells, markdown)
 
 
 def _fmt_table(head: list[str], cells: list[list[str]], markdown: bool) -> str:
@@ -209,13 +267,16 @@ def summary_table(rows: list[dict], markdown: bool = False) -> str:
     return _fmt_table(head, cells, markdown)
 
 
-def write_outputs(out: Path, cmd: str, machine: dict, rows: list[dict]) -> None:
+def write_outputs(out: Path, cmd: str, machine: dict, rows: list[dict], agreements: Optional[dict] = None) -> None:
     from mvss_geo.io_utils import atomic_write_json, atomic_write_text
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out, {"command": cmd, "machine": machine, "rows": rows, "summary": summary(rows)})
+    atomic_write_json(out, {"command": cmd, "machine": machine, "rows": rows, "summary": summary(rows),
+                            **({"agreement": agreements} if agreements else {})})
     md = (f"`{cmd}`\n\nmachine: {machine}\n\n## Worst case per backend\n\n{summary_table(rows, True)}\n\n"
           f"## ATE cm (ratio to the baseline)\n\n{pivot_table(rows, True)}\n\n## Per sequence\n\n{table(rows, True)}\n")
+    for name, matrix in (agreements or {}).items():
+        md += f"\n## Agreement on {name}\n\n{agreement_table(matrix, True)}\n"
     atomic_write_text(out.with_suffix(".md"), md)
     print(f"\nwritten {out} and {out.with_suffix('.md')}")
 
@@ -229,6 +290,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="60 frames per sequence")
     p.add_argument("--open3d-threads", type=int, default=0,
                    help="Open3D thread limit of every backend (0: all cores, the backends' default; 1: reproducible)")
+    p.add_argument("--agreement", action="store_true",
+                   help="also the ATE / RPE of every pair of backends and of the reference (see above)")
     p.add_argument("--summary", nargs="+", metavar="JSON",
                    help="run nothing: merge the rows of earlier runs' JSON files and print the tables")
     args = p.parse_args(argv)
@@ -250,13 +313,13 @@ def main(argv=None) -> int:
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
                "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "open3d_threads": args.open3d_threads,
                "load_avg_start": os.getloadavg()}
-    rows = []
+    rows, agreements = [], {}
     for name in expand(args.sequences):
         seq = load_sequence(name, Path(args.synth_dir), args.quick)
         print(f"== {name}: {len(seq)} frames, {seq[0].width}x{seq[0].height}", flush=True)
         base = None
         for label in labels:
-            row = run_one(seq, label)
+            row = run_one(seq, label, keep_trajectory=args.agreement)
             row["sequence"] = name
             if label == "baseline":
                 base = row
@@ -264,10 +327,16 @@ def main(argv=None) -> int:
             row["speed_ratio"] = base["ms_mean"] / row["ms_mean"]
             rows.append(row)
             print(table([row]).splitlines()[1], flush=True)
+        if args.agreement:
+            mine = [r for r in rows if r["sequence"] == name]
+            poses = {"reference": np.asarray(seq.gt_poses)} if seq.gt_poses is not None else {}
+            poses |= {r["label"]: r.pop("T_world_cam") for r in mine}
+            agreements[name] = {a: {b: list(v) for b, v in row.items()} for a, row in agreement(poses).items()}
+            print(f"\n{name}: agreement\n{agreement_table(agreements[name])}\n", flush=True)
         del seq
     machine["load_avg_end"] = os.getloadavg()
     print("\n" + table(rows) + "\n\n" + pivot_table(rows) + "\n\n" + summary_table(rows))
-    write_outputs(Path(args.out), cmd, machine, rows)
+    write_outputs(Path(args.out), cmd, machine, rows, agreements)
     return 0
 
 

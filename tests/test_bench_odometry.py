@@ -36,3 +36,25 @@ def test_kitchen_window_is_inclusive_and_checked(shared_data):
     assert len(seq) == 5 and np.isfinite(seq.gt_poses).all()
     with pytest.raises(SystemExit, match="outside"):
         b.load_sequence("kitchen-10-5000", ROOT / "runs" / "unused")
+
+
+def test_agreement_of_trajectories_measures_each_pair():
+    n = 30
+    ref = np.tile(np.eye(4), (n, 1, 1))
+    ref[:, 0, 3] = np.linspace(0, 0.3, n)
+    noisy = ref.copy()
+    noisy[:, 1, 3] += 0.01 * np.where(np.arange(n) % 2, 1.0, -1.0)   # 1 cm zig-zag across the path
+    matrix = _bench().agreement({"reference": ref, "same": ref.copy(), "noisy": noisy})
+    assert matrix["reference"]["same"][0] == pytest.approx(0.0, abs=1e-9)
+    ate, rpe = matrix["reference"]["noisy"]
+    assert ate == pytest.approx(0.01, rel=0.05) and rpe == pytest.approx(0.02, rel=0.05)
+    assert matrix["noisy"]["reference"][0] == pytest.approx(ate, rel=0.05)
+    assert "noisy" in _bench().agreement_table(matrix)
+
+
+def test_own_errors_recover_independent_errors_from_pairwise_distances():
+    e = {"a": 0.003, "b": 0.006, "c": 0.004, "d": 0.010}
+    matrix = {x: {y: (float(np.hypot(e[x], e[y])), 0.0) for y in e if y != x} for x in e}
+    own = _bench().own_errors(matrix)
+    assert own == pytest.approx(e, abs=1e-6)
+    assert _bench().own_errors({"a": {"b": (0.01, 0.0)}, "b": {"a": (0.01, 0.0)}}) == {}
