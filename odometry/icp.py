@@ -48,6 +48,8 @@ class ICPOdometry(FrameToFrameSource):
         self.iterations = tuple(int(i) for i in iterations)
         self.local_model = bool(local_model)
         self.local_frames = int(local_frames)
+        if method == "point_to_plane":
+            self.geometry_voxel_m = self.voxel_sizes[-1]
         self._reg = o3d.pipelines.registration
         self._o3d = o3d
 

@@ -19,7 +19,7 @@ from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.prep import PreparedFrame, prepare
 from odometry.registry import register
 from odometry.tracking import (LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize,
-                               projective_fitness)
+                               projective_fitness, weak_geometry)
 
 
 def kiss_config(voxel_size: float, max_range: float = 4.0, min_range: float = 0.2,
@@ -168,6 +168,8 @@ class KissOdometry(PoseSource):
 
                 raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
             pose, reason = tr.step(cur, block)
+            if i and not block and not reason:
+                warn = "; ".join(r for r in (warn, weak_geometry(cur, 1.5 * tr.voxel, self.criteria)) if r)
             T = orthonormalize(T0 @ pose)
             msg = "; ".join(r for r in (reason, warn) if r)
             out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)
@@ -182,12 +184,14 @@ class KissTracker:
     def __init__(self, source: KissOdometry):
         self.source = source
         self.kiss = None  # made on the first frame (its voxel follows that frame's depth)
+        self.voxel = float("nan")
         self.index = -1
         self.last_good = 0
         self.good = None
 
     def step(self, cur: PreparedFrame, block: str = "") -> tuple[np.ndarray, str]:
         if self.kiss is None:
+            self.voxel = self.source.voxel_for(cur)
             self.kiss = self.source._new(cur)
         kiss = self.kiss
         self.index += 1

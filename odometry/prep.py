@@ -165,6 +165,27 @@ class PreparedFrame:
             self._cache[key] = pc
         return self._cache[key]
 
+    def conditioning(self, voxel_m: float) -> float:
+        """How well this view's geometry alone pins down a rigid motion, in [0, 1]: the smallest over the
+        largest eigenvalue of the point-to-plane normal matrix sum J^T J of its voxel cloud, with
+        J = [(p - c) x n / L, n] (c the centroid, L the median distance to it, so that rotation and
+        translation weigh alike). About 0.1-0.3 for a room or a tote of objects; near 0 where one
+        plane dominates, which leaves motions along it and turns about its normal unmeasured."""
+        key = ("cond", voxel_m)
+        if key not in self._cache:
+            pc = self.cloud(voxel_m)
+            pts, normals = np.asarray(pc.points), np.asarray(pc.normals)
+            if len(pts) < 6 or len(normals) != len(pts):
+                self._cache[key] = 0.0
+            else:
+                q = pts - pts.mean(axis=0)
+                scale = float(np.median(np.linalg.norm(q, axis=1))) or 1.0
+                J = np.concatenate([np.cross(q, normals) / scale, normals], axis=1)
+                ev = np.linalg.eigvalsh(J.T @ J)
+                self._cache[key] = float(max(ev[0], 0.0) / ev[-1]) if ev[-1] > 0 else 0.0
+        return self._cache[key]
+
+
 def prepare(frame: RGBDFrame, downsample: int = 1, depth_max: float = 3.0, depth_min: float = 0.1,
             index: int = -1) -> PreparedFrame:
     """Downsample, clip depth to [depth_min, depth_max] and wrap `frame` for a backend."""

@@ -49,6 +49,9 @@ class LossCriteria:
         max_model_deviation_m / max_model_deviation_rad: largest believable difference between a
             registration and the constant-velocity prediction, per frame since the last well-tracked
             one (see `motion_disagreement`); 0 turns the check off.
+        min_conditioning: depth-only backends (`kiss`, point-to-plane `icp`): a frame whose geometry
+            pins down a motion less than this (`PreparedFrame.conditioning`) is tracked but flagged,
+            since depth alone cannot tell how it moved along a dominant plane; 0 turns the check off.
     """
 
     min_valid_fraction: float = 0.05
@@ -59,6 +62,9 @@ class LossCriteria:
     # (7-Scenes 0-299), 18 mm / 3.8 deg (tote, every 2nd frame); about 2.5x that.
     max_model_deviation_m: float = 0.04
     max_model_deviation_rad: float = 0.14
+    # The lowest frames of the real sequences score 0.06 (tote) and 0.09 (7-Scenes kitchen); synthetic
+    # tabletop views, where depth-only tracking slides, 0.002-0.036 (median 0.003-0.005).
+    min_conditioning: float = 0.02
 
     def check(self, rel: RelativePose, gap: int = 1) -> RelativePose:
         """Return `rel` unchanged if it passes, else an invalid copy with the reason."""
@@ -77,6 +83,18 @@ class LossCriteria:
             return RelativePose(T, False, rel.fitness, rel.information,
                                 f"huge jump ({dt * 100:.1f} cm / {np.degrees(dr):.1f} deg)")
         return rel
+
+
+def weak_geometry(frame: PreparedFrame, voxel_m: float, crit: LossCriteria) -> str:
+    """Why a depth-only registration of `frame` (its cloud at `voxel_m`) is not to be trusted ("" when
+    its geometry constrains every motion; see `PreparedFrame.conditioning`)."""
+    if crit.min_conditioning <= 0:
+        return ""
+    c = frame.conditioning(voxel_m)
+    if c >= crit.min_conditioning:
+        return ""
+    return (f"too little 3-D structure for depth alone (conditioning {c:.3f} < {crit.min_conditioning:.3f}: "
+            "a dominant plane leaves motion along it unmeasured)")
 
 
 #: start of the reason given to a registration that `motion_disagreement` rejects
@@ -222,6 +240,10 @@ class FrameToFrameSource(PoseSource):
         criteria: LossCriteria (or a dict of its fields).
     """
 
+    #: the voxel (m) of a depth-only backend's registration cloud, whose frames get the `weak_geometry`
+    #: check while tracking; None for backends that also use colour
+    geometry_voxel_m: Optional[float] = None
+
     #: False while `track` runs: its loop never reads RelativePose.information, so backends
     #: may skip computing it (rgbd does); `register`/`estimate` callers (posegraph) get it.
     _information_needed: bool = True
@@ -314,6 +336,8 @@ class FrameToFrameSource(PoseSource):
                 out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
                 T_prev = T_cur
                 continue
+            if self.geometry_voxel_m is not None:
+                warn = "; ".join(r for r in (warn, weak_geometry(cur, self.geometry_voxel_m, self.criteria)) if r)
             gap = i - good.index
             rel = self.register(cur, good, se3_inv(T_good) @ pred, gap=gap)
             T_cur = orthonormalize(T_good @ rel.T_b_a) if rel.valid else pred
