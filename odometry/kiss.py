@@ -57,7 +57,8 @@ class KissOdometry(PoseSource):
         pixel_stride: then back-project every n-th pixel (KISS voxelises anyway).
         max_num_threads: KISS's registration threads (0 = all cores).
         criteria: LossCriteria (min_valid_fraction, max jump, and a projective fitness of at least
-            0.1: correct registrations on sparse close-range depth score 0.2-0.3).
+            0.1: correct registrations on sparse close-range depth score 0.2-0.3); frames whose geometry
+            scores below its `min_conditioning` are tracked and flagged (depth alone cannot fix them).
     """
 
     def __init__(self, voxel_size: Optional[float] = None, voxel_per_depth: float = 0.025, max_range: float = 4.0,
@@ -168,7 +169,7 @@ class KissOdometry(PoseSource):
 
                 raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
             pose, reason = tr.step(cur, block)
-            if i and not block and not reason:
+            if i and not block and not reason:  # KISS registers the points subsampled at 1.5 voxels
                 warn = "; ".join(r for r in (warn, weak_geometry(cur, 1.5 * tr.voxel, self.criteria)) if r)
             T = orthonormalize(T0 @ pose)
             msg = "; ".join(r for r in (reason, warn) if r)
