@@ -170,7 +170,8 @@ class KissOdometry(PoseSource):
                 raise TrackingError(f"{sequence.name or sequence.path}: first frame {cur.name}: {block}")
             pose, reason = tr.step(cur, block)
             if i and not block and not reason:  # KISS registers the points subsampled at 1.5 voxels
-                warn = "; ".join(r for r in (warn, weak_geometry(cur, 1.5 * tr.voxel, self.criteria)) if r)
+                voxel = tr.kiss.config.mapping.voxel_size
+                warn = "; ".join(r for r in (warn, weak_geometry(cur, 1.5 * voxel, self.criteria)) if r)
             T = orthonormalize(T0 @ pose)
             msg = "; ".join(r for r in (reason, warn) if r)
             out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)
@@ -185,14 +186,12 @@ class KissTracker:
     def __init__(self, source: KissOdometry):
         self.source = source
         self.kiss = None  # made on the first frame (its voxel follows that frame's depth)
-        self.voxel = float("nan")
         self.index = -1
         self.last_good = 0
         self.good = None
 
     def step(self, cur: PreparedFrame, block: str = "") -> tuple[np.ndarray, str]:
         if self.kiss is None:
-            self.voxel = self.source.voxel_for(cur)
             self.kiss = self.source._new(cur)
         kiss = self.kiss
         self.index += 1
