@@ -270,6 +270,23 @@ def test_long_sequential_benchmarks_render_scenes_on_use():
     assert len(RenderedScene._last) == 1
 
 
+def test_a_finished_row_made_from_other_weights_at_the_same_path_is_not_reused(tmp_path):
+    from adapt.mvss.compare import CompareConfig, _finished_row, _row_key
+
+    pre, sup = tmp_path / "pre.pt", tmp_path / "sup.pt"
+    pre.write_bytes(b"pretrained v1")
+    sup.write_bytes(b"supervised v1")
+    cfg = CompareConfig(weights=str(pre), supervised_weights=str(sup))
+    for name in ("pretrained", "supervised"):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"name": name, "row_key": _row_key(cfg, name)}))
+    assert _finished_row(tmp_path / "supervised.json", cfg, "supervised") is not None
+    sup.write_bytes(b"supervised v2")          # retrained, same path
+    assert _finished_row(tmp_path / "supervised.json", cfg, "supervised") is None
+    assert _finished_row(tmp_path / "pretrained.json", cfg, "pretrained") is not None
+    pre.write_bytes(b"pretrained v2")
+    assert _finished_row(tmp_path / "pretrained.json", cfg, "pretrained") is None
+
+
 def test_a_finished_row_of_other_adaptation_options_is_not_reused(tmp_path):
     from adapt.mvss.compare import CompareConfig, _finished_row, _row_key, row_config
 

@@ -345,9 +345,25 @@ def _row_key(cfg: CompareConfig, name: str) -> dict:
         d.pop("supervised_weights")
         d.pop("supervised_steps")
     d.pop("in_memory_scenes")  # how the scenes are held, not what they are
+    d["weights_sha256"] = _weights_digests(cfg, name, d["pose_options"])
     if name != f"mvss-{cfg.default_pose}":
         d.pop("curve")
     return d
+
+
+def _weights_digests(cfg: CompareConfig, name: str, pose_options: dict) -> dict:
+    """SHA-256 of the checkpoints a row starts from, so that a row made with other weights behind the same
+    path (a retrained shipped checkpoint) is not reused: the supervised checkpoint for the supervised row
+    (the pretrained one when it is fine-tuned instead), the pretrained one for the others, and a pose
+    network's weights given in the row's pose options."""
+    from mvss_geo.run_manifest import file_digest
+
+    sup = Path(cfg.supervised_weights or supervised_weights(cfg.domain))
+    start = sup if name == "supervised" and sup.is_file() else Path(cfg.weights or DEFAULT_WEIGHTS)
+    out = {"segmenter": file_digest(start)}
+    if isinstance(pose_options.get("weights"), str):
+        out["pose"] = file_digest(pose_options["weights"])
+    return out
 
 
 def curve_milestones(cfg: CompareConfig, acfg: AdaptConfig, lengths: list[int]) -> list[tuple[int, int]]:
