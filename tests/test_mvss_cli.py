@@ -141,9 +141,14 @@ def test_compare_tiny(tmp_path, tiny_ckpt):
     assert [r["name"] for r in rep["rows"]] == ["pretrained", "supervised", "mvss-gt", "mvss-gt-paper", "mvss-gt-gap2"]
     paper = next(r for r in rep["rows"] if r["name"] == "mvss-gt-paper")["adapt_config"]
     assert paper["w_intra_background"] == 0 and not paper["dense_background_anchors"]
-    assert (tmp_path / "report.md").read_text().startswith("# MVSS comparison")
+    assert (tmp_path / "report.md").read_text().startswith("# MVSS comparison on the synthetic target benchmark")
     assert (tmp_path / "f_per_row.png").is_file() and (tmp_path / "gap_sweep.png").is_file()
     assert "Table II" in (tmp_path / "report.md").read_text()
+    from adapt.mvss.report import write_report
+
+    write_report({**rep, "config": {**rep["config"], "domain": "clutter"}}, tmp_path / "clutter")
+    md = (tmp_path / "clutter" / "report.md").read_text()
+    assert md.startswith("# MVSS comparison on the synthetic clutter benchmark") and "held-out clutter scenes" in md
 
 
 def test_adapt_pose_option_reaches_the_pose_provider(tmp_path, tiny_ckpt, capsys):

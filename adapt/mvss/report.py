@@ -85,7 +85,7 @@ def _plt():
     return plt
 
 
-def plot_f_per_row(rows: list[dict], path: Path) -> None:
+def plot_f_per_row(rows: list[dict], path: Path, domain: str = "target") -> None:
     plt = _plt()
     names = [r["name"] for r in rows]
     x = np.arange(len(names))
@@ -98,7 +98,7 @@ def plot_f_per_row(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("%")
     ax.set_ylim(0, 100)
     ax.legend(fontsize=8)
-    ax.set_title("Segmentation F per row (synthetic target benchmark)")
+    ax.set_title(f"Segmentation F per row (synthetic {domain} benchmark)")
     fig.tight_layout()
     _save(fig, path)
 
@@ -234,7 +234,7 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
     rows = report["rows"]
     default_pose = report["config"]["default_pose"]
     paths = {"json": str(atomic_write_json(out_dir / "report.json", report))}
-    plot_f_per_row(rows, out_dir / "f_per_row.png")
+    plot_f_per_row(rows, out_dir / "f_per_row.png", report["config"].get("domain", "target"))
     plot_ate(rows, out_dir / "ate_per_pose.png", report.get("ate_only") or [])
     gap_rows = [r for r in rows if r["name"] == f"mvss-{default_pose}" or r["name"].startswith(f"mvss-{default_pose}-gap")]
     plot_gap_sweep(gap_rows, out_dir / "gap_sweep.png")
@@ -242,13 +242,14 @@ def write_report(report: dict, out_dir: Path, command: str = "") -> dict[str, st
     plot_f_vs_ate(rows, out_dir / "f_vs_ate.png")
     cfg = report["config"]
     t = report["targets"]
-    md = ["# MVSS comparison on the synthetic target benchmark", ""]
+    domain = cfg.get("domain", "target")
+    md = [f"# MVSS comparison on the synthetic {domain} benchmark", ""]
     if command:
         md += [f"Command: `{command}`", ""]
-    md += [f"{cfg['adapt_scenes']} adapted + {cfg['heldout_scenes']} held-out target scenes of {cfg['frames']} frames "
+    md += [f"{cfg['adapt_scenes']} adapted + {cfg['heldout_scenes']} held-out {domain} scenes of {cfg['frames']} frames "
            f"at {cfg['render_size'][0]}x{cfg['render_size'][1]}; evaluation every {cfg['eval_every']} frames "
            f"(at most {cfg['eval_max_frames']} per scene). Numbers in percent.", "",
-           "## Table I, held-out target scenes (never adapted on)", ""] + _table(rows, "heldout_scenes")
+           "## Table I, held-out scenes (never adapted on)", ""] + _table(rows, "heldout_scenes")
     md += ["", "## Table I, the adapted scenes (labels never used)", ""] + _table(rows, "adapted_scenes")
     if gap_rows:
         md += ["", f"## Table II, frame gap ({default_pose} poses), held-out scenes", "",
