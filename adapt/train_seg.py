@@ -188,6 +188,23 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * (f + (1 - f) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
+#: options a resumed run may change: the schedule's length (a run extended or cut short) and bookkeeping
+RESUME_MAY_CHANGE = ("steps", "checkpoint_every", "log_every", "max_bad_steps")
+
+
+def _check_resumed_config(path: Path, saved: Optional[dict], cfg: TrainConfig) -> None:
+    """Refuse to resume a run with other training options than it was started with (e.g. a learning rate
+    forgotten on the resumed call), which would silently train on with other settings."""
+    if not saved:
+        return
+    now = cfg.to_dict()
+    changed = [f"{k} (checkpoint: {saved[k]!r}, now: {now[k]!r})" for k in now
+               if k in saved and k not in RESUME_MAY_CHANGE and saved[k] != now[k]]
+    if changed:
+        raise ConfigError(f"--resume: {path} was trained with other options: {', '.join(changed)}; "
+                          f"pass the same ones (only {', '.join(RESUME_MAY_CHANGE)} may change)")
+
+
 def _finite_grads(network: torch.nn.Module) -> bool:
     return all(p.grad is None or bool(torch.isfinite(p.grad).all()) for p in network.parameters())
 
@@ -231,8 +248,9 @@ def train_segmentation(
         ckpt = read_checkpoint(out)
         if not ckpt.get("training"):
             raise ConfigError(f"{out}: checkpoint has no training state to resume from (weights only)")
-        load_network(out, network)
         tr = ckpt["training"]
+        _check_resumed_config(out, tr.get("config"), cfg)
+        load_network(out, network)
         opt.load_state_dict(tr["optimizer"])
         start, losses, skipped = int(tr["step"]), list(tr.get("losses", [])), int(tr.get("skipped", 0))
         if "rng" in tr:

@@ -104,6 +104,13 @@ def test_resume_is_deterministic(tmp_path):
     part.load_state_dict(init)
     train_segmentation(part, samples, cfg, out=tmp_path / "part.pt", progress=False, until=2)  # "interrupted"
     assert read_checkpoint(tmp_path / "part.pt")["training"]["step"] == 2
+    # a resumed call with another learning rate (say, --lr forgotten) is refused and changes nothing
+    before = (tmp_path / "part.pt").read_bytes()
+    with pytest.raises(ConfigError, match=r"lr \(checkpoint: 0.001, now: 0.0005\)"):
+        train_segmentation(build_network("small", widths=(8, 16, 16, 24)), samples,
+                           TrainConfig(**{**cfg.to_dict(), "lr": 5e-4}), out=tmp_path / "part.pt", resume=True,
+                           progress=False)
+    assert (tmp_path / "part.pt").read_bytes() == before
     resumed = build_network("small", widths=(8, 16, 16, 24))
     r = train_segmentation(resumed, samples, cfg, out=tmp_path / "part.pt", resume=True, progress=False)
     assert r.steps_done == 2
