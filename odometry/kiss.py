@@ -19,7 +19,7 @@ from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.prep import PreparedFrame, prepare
 from odometry.registry import register
 from odometry.tracking import (LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize,
-                               projective_fitness, weak_geometry)
+                               join_reasons, projective_fitness, weak_geometry)
 
 
 def kiss_config(voxel_size: float, max_range: float = 4.0, min_range: float = 0.2,
@@ -171,9 +171,9 @@ class KissOdometry(PoseSource):
             pose, reason = tr.step(cur, block)
             if i and not block and not reason:  # KISS registers the points subsampled at 1.5 voxels
                 voxel = tr.kiss.config.mapping.voxel_size
-                warn = "; ".join(r for r in (warn, weak_geometry(cur, 1.5 * voxel, self.criteria)) if r)
+                warn = join_reasons(warn, weak_geometry(cur, 1.5 * voxel, self.criteria))
             T = orthonormalize(T0 @ pose)
-            msg = "; ".join(r for r in (reason, warn) if r)
+            msg = join_reasons(reason, warn)
             out.add(T, not msg, msg, (time.perf_counter() - t0) * 1000)
         return out.build()
 

@@ -13,7 +13,8 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.prep import prepare
 from odometry.registry import register
-from odometry.tracking import LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, orthonormalize
+from odometry.tracking import (LossCriteria, TrajectoryBuilder, initial_pose, input_problems, invalid, join_reasons,
+                               orthonormalize)
 
 
 @register("model")
@@ -180,7 +181,7 @@ class ModelTracking(PoseSource):
             pred = T_prev @ velocity
             if block:
                 T_cur = pred
-                out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
+                out.add(T_cur, False, join_reasons(block, warn), (time.perf_counter() - t0) * 1000)
                 T_prev = T_cur
                 continue
             self._set(inp, cur)
@@ -195,6 +196,6 @@ class ModelTracking(PoseSource):
                 out.add(T_cur, not warn, warn, (time.perf_counter() - t0) * 1000)
             else:
                 T_cur = pred
-                out.add(T_cur, False, "; ".join(r for r in (rel.reason, warn) if r), (time.perf_counter() - t0) * 1000)
+                out.add(T_cur, False, join_reasons(rel.reason, warn), (time.perf_counter() - t0) * 1000)
             T_prev = T_cur
         return out.build()

@@ -26,7 +26,7 @@ from mvss_geo.geometry import se3_inv
 from odometry.base import PoseSource, RelativePose, Trajectory
 from odometry.registry import create, register
 from odometry.tracking import (MOTION_REASON, FrameToFrameSource, TrajectoryBuilder, confirmed_jump, initial_pose,
-                               input_problems, invalid, motion_disagreement, orthonormalize)
+                               input_problems, invalid, join_reasons, motion_disagreement, orthonormalize)
 
 log = logging.getLogger(__name__)
 
@@ -219,7 +219,7 @@ class PoseGraph(PoseSource):
             else:
                 est[-1] = res.atPose3(X(i)).matrix()
             valid = not reason and not warn
-            out.add(est[-1], valid, "; ".join(r for r in (reason, warn) if r), (time.perf_counter() - t0) * 1000)
+            out.add(est[-1], valid, join_reasons(reason, warn), (time.perf_counter() - t0) * 1000)
 
         if self.final_lm and n > 1:
             t0 = time.perf_counter()

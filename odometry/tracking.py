@@ -85,6 +85,11 @@ class LossCriteria:
         return rel
 
 
+def join_reasons(*reasons: str) -> str:
+    """The non-empty reasons why a frame is unreliable, as one message ("" when there are none)."""
+    return "; ".join(r for r in reasons if r)
+
+
 def weak_geometry(frame: PreparedFrame, voxel_m: float, crit: LossCriteria) -> str:
     """Why a depth-only registration of `frame` (its cloud at `voxel_m`) is not to be trusted ("" when
     its geometry constrains every motion; see `PreparedFrame.conditioning`)."""
@@ -333,11 +338,11 @@ class FrameToFrameSource(PoseSource):
                 continue
             if block:
                 T_cur = pred
-                out.add(T_cur, False, "; ".join(r for r in (block, warn) if r), (time.perf_counter() - t0) * 1000)
+                out.add(T_cur, False, join_reasons(block, warn), (time.perf_counter() - t0) * 1000)
                 T_prev = T_cur
                 continue
             if self.geometry_voxel_m is not None:
-                warn = "; ".join(r for r in (warn, weak_geometry(cur, self.geometry_voxel_m, self.criteria)) if r)
+                warn = join_reasons(warn, weak_geometry(cur, self.geometry_voxel_m, self.criteria))
             gap = i - good.index
             rel = self.register(cur, good, se3_inv(T_good) @ pred, gap=gap)
             T_cur = orthonormalize(T_good @ rel.T_b_a) if rel.valid else pred
@@ -364,7 +369,7 @@ class FrameToFrameSource(PoseSource):
                 if rel.reason.startswith(MOTION_REASON):
                     suspect = measured
                 T_cur = pred
-                out.add(T_cur, False, "; ".join(r for r in (rel.reason, warn) if r), (time.perf_counter() - t0) * 1000)
+                out.add(T_cur, False, join_reasons(rel.reason, warn), (time.perf_counter() - t0) * 1000)
             last, T_last = cur, T_cur
             T_prev = T_cur
         return out.build()
