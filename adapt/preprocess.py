@@ -72,9 +72,3 @@ def frames_to_batch(frames: Sequence[RGBDFrame], size: Optional[tuple[int, int]]
         batch["labels"] = torch.stack([it["labels"] for it in items])
     batch["K"] = [it["K"] for it in items]
     return batch
-
-
-def unnormalize_rgb(rgb: torch.Tensor) -> np.ndarray:
-    """3xHxW network RGB back to HxWx3 uint8 (for overlays and debugging)."""
-    arr = rgb.detach().cpu().numpy().transpose(1, 2, 0) + PIXEL_MEAN_RGB
-    return np.clip(arr * 255.0 + 0.5, 0, 255).astype(np.uint8)

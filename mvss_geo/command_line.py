@@ -156,11 +156,6 @@ def pose_source_names() -> list[str]:
     return ["gt", *available()]
 
 
-def pose_sources_help() -> str:
-    """The names of `pose_source_names`, for a --pose help text."""
-    return " | ".join(pose_source_names())
-
-
 # ---------------------------------------------------------------- intrinsics
 INTRINSICS_HELP = ("camera intrinsics as fx,fy,cx,cy (pixels) or a JSON file with fx, fy, cx, cy "
                    "(or x_offset, y_offset), or K (3x3); overrides what the sequence folder holds")

@@ -76,11 +76,6 @@ def tum_to_pose(rows: np.ndarray) -> np.ndarray:
     return T
 
 
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 transform to ... x 3 points."""
-    return points @ T[:3, :3].T + T[:3, 3]
-
-
 # ------------------------------------------------------------ projection
 def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) float32 H x W pixel coordinate grids."""

@@ -153,7 +153,6 @@ class ModelTracking(PoseSource):
     def _track(self, sequence: RGBDSequence, progress: bool = False) -> Trajectory:
         from tqdm import tqdm
 
-        o3c = self._o3d.core
         out = TrajectoryBuilder(sequence)
         T0 = initial_pose(sequence)
         ts = np.asarray(sequence.timestamps, dtype=np.float64)

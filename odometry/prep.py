@@ -120,16 +120,6 @@ class PreparedFrame:
                                             intensity_scale)
         return self._cache[key]
 
-    def trim(self) -> None:
-        """Drop the large cached views (upsampled target images, Open3D images, clouds) of a frame
-        that is kept only for rare later use (a posegraph keyframe); they are rebuilt on demand."""
-        for k in [k for k in self._cache if k != "sig"]:
-            v = self._cache[k]
-            if isinstance(k, tuple) and k[0] == "pyr":
-                v.drop_targets()
-            else:
-                del self._cache[k]
-
     def points(self, stride: int = 1) -> np.ndarray:
         """M x 3 float64 camera-frame points of valid pixels (every `stride`-th pixel)."""
         key = ("pts", stride)

@@ -116,14 +116,13 @@ class RGBDOdometry(FrameToFrameSource):
         if intensity_weight <= 0 or (engine == "open3d" and intensity_weight != 1.0):
             raise ConfigError(f"rgbd: intensity_weight must be > 0 (pyramid engine only), got {intensity_weight}")
         self.intensity_weight = float(intensity_weight)
-        self.last_iterations = 0
 
     def _register(self, source: PreparedFrame, target: PreparedFrame, init_T_target_source: np.ndarray) -> RelativePose:
         if self.engine == "pyramid":
             n_lv = len(self.criteria_iterations)
             diff = 2.0 * self.depth_outlier_trunc  # as Open3D's own pyramid
             w = np.sqrt(self.intensity_weight)  # grey scaled by sqrt(w): the intensity term weighs w
-            T, self.last_iterations = register_multiscale(
+            T, _ = register_multiscale(
                 source.pyramid(n_lv, self.depth_max, diff, w), target.pyramid(n_lv, self.depth_max, diff, w),
                 init_T_target_source, self.criteria_iterations, self.method, self.target_upsample, self.source_stride,
                 self.depth_outlier_trunc, self.depth_huber_delta, self.intensity_huber_delta * w, *self.convergence)

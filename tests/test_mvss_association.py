@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mvss_geo.association import IGNORE, associate, contingency, iou_matrix
+from mvss_geo.association import associate, contingency
 from mvss_geo.consistency import pair_consistency
 from mvss_geo.geometry import se3
 

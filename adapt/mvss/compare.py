@@ -43,8 +43,6 @@ log = logging.getLogger(__name__)
 #: pose sources of the full form's MVSS rows: every name of mvss_geo.command_line.pose_source_names()
 #: but the two baselines (identity, constant velocity)
 ALL_POSES = ("gt", "posegraph", "rgbd", "icp", "kiss", "model", "fusion", "sfm")
-#: ATE levels (cm) of the pose-error sweep: ground truth with drift and noise of that ATE
-DEFAULT_ATE_SWEEP = (0.5, 1.0, 2.0, 5.0, 10.0)
 ALL_GAPS = (1, 4, 7, 10, 13, 16)
 
 

@@ -31,7 +31,6 @@ class PairPoses:
 
     def __init__(self) -> None:
         self.trajectories: dict[int, Trajectory] = {}
-        self.seconds_prepare: float = 0.0
 
     @property
     def needs_frames(self) -> bool:

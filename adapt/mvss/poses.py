@@ -20,7 +20,6 @@ A provider may carry trainable parameters (`parameters()`) and a loss
 from __future__ import annotations
 
 import logging
-import time
 from pathlib import Path
 from typing import Optional
 
@@ -110,9 +109,7 @@ class TrackedPairPoses(PairPoses):
         if cached is not None and cached.is_file():
             self.trajectories[seq_index] = load_trajectory(cached)
             return
-        t0 = time.perf_counter()
         traj = self.source.track(sequence, progress=False)
-        self.seconds_prepare += time.perf_counter() - t0
         self.trajectories[seq_index] = traj
         if cached is not None:
             save_trajectory(cached, traj)

@@ -11,8 +11,6 @@ labels are that domain's own, never the video's.
 """
 from __future__ import annotations
 
-from typing import Optional
-
 import cv2
 import numpy as np
 import torch

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from adapt.pose.config import PoseLossConfig
-from adapt.pose.network import PoseExpNet, pose_vec_to_mat
+from adapt.pose.network import PoseExpNet
 from adapt.pose.warp import depth_mismatch, inverse_warp, scale_K
 
 

@@ -13,13 +13,8 @@ import numpy as np
 from mvss_geo.synth.config import SynthConfig
 
 
-def depth_edges(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
-    """H x W bool: pixels next to a depth discontinuity (either side) or next to a missing value."""
-    return _edges_u8(depth_m, threshold_m) > 0
-
-
 def _edges_u8(depth_m: np.ndarray, threshold_m: float) -> np.ndarray:
-    """depth_edges as H x W uint8 0 / 255 (OpenCV passes: one per step)."""
+    """H x W uint8, 255 next to a depth discontinuity (either side; OpenCV passes, one per step)."""
     d = np.ascontiguousarray(depth_m, dtype=np.float32)
     tol = d * np.float32(0.03)
     tol += np.float32(threshold_m)

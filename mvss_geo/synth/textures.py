@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 
 FLAT, STRIPES, CHECKER, LABEL, NOISE = range(5)
-KIND_NAMES = ("flat", "stripes", "checker", "label", "noise")
 
 
 @dataclass
