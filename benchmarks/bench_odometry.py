@@ -14,7 +14,9 @@ timings are the backends' own (no disk reads).
 
 Sequences (comma-separated, or a preset):
   kitchen-A-B    7-Scenes redkitchen frames A..B (inclusive); `kitchen` = kitchen-0-299
-  tote           the 50-frame tote sample (estimated reference poses)
+  tote           the 50-frame tote sample (estimated reference poses); its one-pixel depth gaps filled, as
+                 every reader does on such depth (mvss_geo.depth_gaps)
+  tote-as-stored the same with its depth as stored (34 % of the pixels valid, in a lattice)
   synth, synth1  a 256-frame synthetic `target` scene (realistic depth noise) of mvss_geo.synth, seed 0 / 1,
                  rendered once into --synth-dir (seed 1: --synth-dir + "_seed1")
   synth-fast     every 4th frame of synth (4x the motion per frame)
@@ -114,8 +116,8 @@ def load_sequence(name: str, synth_dir: Path, quick: bool = False):
         if not 0 <= lo < hi < len(seq):
             raise SystemExit(f"sequence {name!r}: frames {lo}..{hi} outside 0..{len(seq) - 1}")
         idx = range(lo, hi + 1)
-    elif name == "tote":
-        seq = open_sequence(SHARED / "tote-sample")
+    elif name in ("tote", "tote-as-stored"):
+        seq = open_sequence(SHARED / "tote-sample", fill_depth_gaps="auto" if name == "tote" else False)
         idx = range(len(seq))
     elif name in ("synth", "synth1", "synth-fast", "synth-repeat"):
         seq = _synth_sequence(1 if name == "synth1" else 0, synth_dir)

@@ -209,9 +209,16 @@ def parse_intrinsics(text: str) -> "np.ndarray":  # noqa: F821 - numpy imported 
     return validate_intrinsics(K, where)
 
 
-def reader_options(intrinsics: Optional[str]) -> dict:
-    """Reader options (for `open_sequence`) of the `--intrinsics` flag: {"K": 3x3} or {}."""
-    return {} if not intrinsics else {"K": parse_intrinsics(intrinsics)}
+DEPTH_AS_STORED_HELP = ("read depth as stored: keep one-pixel gaps between depth samples, which are otherwise "
+                        "filled when the first frame's depth is such a lattice (registered depth left unfilled)")
+
+
+def reader_options(intrinsics: Optional[str], depth_as_stored: bool = False) -> dict:
+    """Reader options (for `open_sequence`) of the `--intrinsics` and `--depth-as-stored` flags."""
+    options: dict = {} if not intrinsics else {"K": parse_intrinsics(intrinsics)}
+    if depth_as_stored:
+        options["fill_depth_gaps"] = False
+    return options
 
 
 # --------------------------------------------------------------- frame ranges
@@ -246,9 +253,10 @@ def select_frames(seq, frames: Optional[str], flag: str = "--frames"):
     return SubsetSequence(seq, range(len(seq))[parse_frame_range(frames, flag)])
 
 
-def open_sequences(paths, frames: Optional[str], intrinsics: Optional[str] = None) -> list:
+def open_sequences(paths, frames: Optional[str], intrinsics: Optional[str] = None,
+                   depth_as_stored: bool = False) -> list:
     """The sequences of `paths` (frames START:STOP[:STEP] of each, K of --intrinsics where given)."""
     from mvss_geo.datasets import open_sequence
 
-    options = reader_options(intrinsics)
+    options = reader_options(intrinsics, depth_as_stored)
     return [select_frames(open_sequence(p, **options), frames) for p in paths]

@@ -118,6 +118,21 @@ def test_consistency_command_on_real_frames(tmp_path, tiny_ckpt, capsys, shared_
         assert 0.0 <= res["score"] <= 1.0
 
 
+def test_consistency_adapt_out_writes_before_after_overlays_without_a_ground_truth_tile(tmp_path, tiny_ckpt, capsys,
+                                                                                          shared_data):
+    import cv2
+
+    rc = main(["consistency", str(shared_data / "tote-sample"), "--frames", "0:12", "--weights", tiny_ckpt,
+               "--gap", "2", "--score-stride", "4", "--adapt-out", str(tmp_path / "ad"), "--steps", "1",
+               "--max-pairs", "2", "--pose", "gt", "--adapt-option", "replay_images=0",
+               "--adapt-option", "tune_clustering=false"])
+    assert rc == 0, capsys.readouterr().err
+    pngs = sorted((tmp_path / "ad" / "overlays").glob("*.png"))
+    assert len(pngs) == 3 and "overlays:" in capsys.readouterr().out
+    img = cv2.imread(str(pngs[0]))
+    assert img.shape[1] == 3 * 640  # RGB | before | after: the tote has no labels to show
+
+
 def test_consistency_score_is_a_share_where_objects_are_seen(tmp_path, tiny_ckpt, capsys):
     from mvss_geo.datasets.graspnet_writer import write_dataset
     from mvss_geo.synth import SynthConfig

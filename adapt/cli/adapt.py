@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import (INTRINSICS_HELP, nonnegative_int, open_sequences,  # noqa: F401 (re-exported)
+from mvss_geo.command_line import (DEPTH_AS_STORED_HELP, INTRINSICS_HELP, nonnegative_int, open_sequences,  # noqa: F401 (re-exported)
                                    pose_source_names, positive_int)
 
 OUTPUTS = {"out": "folder"}
@@ -104,6 +104,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "run.json (inputs, options, status: docs/run-folders.md)")
     p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of each sequence; if omitted: all")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--checkpoint-every", type=nonnegative_int, default=50,
                    help="steps between checkpoints (0: only at the end)")
     p.add_argument("--no-resume", action="store_true",
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     distributed.init_from_env(args.device)   # a process group only under torchrun (WORLD_SIZE > 1)
     writer = distributed.is_writer()
     try:
-        seqs = open_sequences(args.sequences, args.frames, args.intrinsics)
+        seqs = open_sequences(args.sequences, args.frames, args.intrinsics, args.depth_as_stored)
         cfg = config_from_args(args, checkpoint_every=args.checkpoint_every)
         manifest = distributed.on_writer(lambda: claim_run_dir(args, seqs, cfg)) or contextlib.nullcontext()
         with manifest:

@@ -6,7 +6,7 @@ import sys
 import time
 from typing import Optional
 
-from mvss_geo.command_line import INTRINSICS_HELP, positive_int
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, INTRINSICS_HELP, positive_int
 
 OUTPUTS = {"out": "folder"}
 
@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--layout", default="auto", help="reader layout (auto, graspnet, 7scenes, tum, folder)")
     p.add_argument("--scene", type=int, help="scene id when SEQUENCE is a GraspNet root")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--every", type=positive_int, default=1, help="segment every N-th frame")
     p.add_argument("--max-frames", type=positive_int, help="stop after this many frames")
     p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (net)")
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
         torch_device(args.device)   # before the run folder is claimed
     options = {} if args.scene is None else {"scene": args.scene}
-    seq = open_sequence(args.sequence, args.layout, **options, **reader_options(args.intrinsics))
+    seq = open_sequence(args.sequence, args.layout, **options, **reader_options(args.intrinsics, args.depth_as_stored))
     inputs = {"sequence": sequence_fingerprint(seq)}
     if args.method == "net":
         inputs["weights"] = weights_input(args.weights)

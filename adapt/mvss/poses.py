@@ -103,8 +103,10 @@ class TrackedPairPoses(PairPoses):
             import hashlib
             import json
 
-            key = hashlib.sha1(json.dumps([sequence.name, str(sequence.path), len(sequence), self.options],
-                                          sort_keys=True, default=str).encode()).hexdigest()[:10]
+            what = [sequence.name, str(sequence.path), len(sequence), self.options]
+            if getattr(sequence, "fills_depth_gaps", False):   # other depth: another trajectory
+                what.append("depth gaps filled")
+            key = hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:10]
             cached = Path(cache_dir) / f"trajectory_{seq_index:03d}_{self.name}_{key}.npz"
         if cached is not None and cached.is_file():
             self.trajectories[seq_index] = load_trajectory(cached)

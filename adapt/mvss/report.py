@@ -54,7 +54,8 @@ def captioned(tile: np.ndarray, text: str) -> np.ndarray:
 
 def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optional[list] = None,
                    names: tuple[str, str] = ("before", "after")) -> list[str]:
-    """For `n` frames spread over `sequence`: RGB | ground truth | [before |] prediction, captioned, one PNG each.
+    """For `n` frames spread over `sequence`: RGB | ground truth (where the frame has labels) | [before |]
+    prediction, captioned, one PNG each.
 
     `before`: predictions of the same frames by another network (e.g. the pretrained one), shown
     before this segmenter's; `names`: the captions of those two tiles.
@@ -64,8 +65,9 @@ def write_overlays(segmenter, sequence, out_dir: Path, n: int = 3, before: Optio
     preds = segmenter.segment_batch(frames)
     paths = []
     for k, (i, f, p) in enumerate(zip(idx, frames, preds)):
-        gt = f.labels if f.labels is not None else np.zeros_like(p)
-        tiles = [captioned(f.rgb, "RGB"), captioned(overlay(f.rgb, gt), "ground truth")]
+        tiles = [captioned(f.rgb, "RGB")]
+        if f.labels is not None:
+            tiles.append(captioned(overlay(f.rgb, f.labels), "ground truth"))
         if before is not None:
             tiles.append(captioned(overlay(f.rgb, before[k]), names[0]))
         tiles.append(captioned(overlay(f.rgb, p), names[1] if before is not None else "prediction"))

@@ -6,11 +6,12 @@ import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Optional, Sequence
+from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-from mvss_geo.errors import DataError
+from mvss_geo.depth_gaps import LATTICE_SHARE, fill_gaps, gap_share
+from mvss_geo.errors import ConfigError, DataError
 from mvss_geo.frame import RGBDFrame, RGBDSequence, validate_intrinsics
 
 log = logging.getLogger(__name__)
@@ -163,6 +164,9 @@ class FileSequence(RGBDSequence):
         gt_poses: N x 4 x 4 camera-to-world (NaN rows where missing), or None.
         transform: optional f(rgb, depth, labels, K, files) -> (rgb, depth, labels, K) applied after
             loading (crops/resizes); `K` of the sequence is then the transformed one.
+        fill_depth_gaps: fill one-pixel gaps between agreeing depth samples (`mvss_geo.depth_gaps`):
+            True, False, or "auto": for every frame when the sequence's depth is such a lattice (the
+            median gap share of its first, middle and last frames above `LATTICE_SHARE`).
     """
 
     def __init__(
@@ -177,6 +181,7 @@ class FileSequence(RGBDSequence):
         name: str = "",
         transform: Optional[Callable] = None,
         K_out: Optional[np.ndarray] = None,
+        fill_depth_gaps: Union[bool, str] = "auto",
     ) -> None:
         self.path = Path(path)
         self.name = name or self.path.name
@@ -194,6 +199,9 @@ class FileSequence(RGBDSequence):
         self._transform = transform
         if len(self._timestamps) != len(files):
             raise DataError(f"{self.path}: {len(self._timestamps)} timestamps for {len(files)} frames")
+        if fill_depth_gaps not in (True, False, "auto"):
+            raise ConfigError(f"{self.path}: fill_depth_gaps must be True, False or 'auto', got {fill_depth_gaps!r}")
+        self._fill_gaps: Optional[bool] = None if fill_depth_gaps == "auto" else bool(fill_depth_gaps)
 
     def __len__(self) -> int:
         return len(self.files)
@@ -219,10 +227,31 @@ class FileSequence(RGBDSequence):
     def gt_poses(self) -> Optional[np.ndarray]:
         return self._gt
 
+    @property
+    def fills_depth_gaps(self) -> bool:
+        """Whether one-pixel depth gaps are filled on loading ("auto": decided on three frames, once)."""
+        if self._fill_gaps is None:
+            n = len(self.files)
+            shares = []
+            for i in sorted({0, n // 2, n - 1}):
+                try:
+                    shares.append(gap_share(read_depth(self.files[i].depth, self.depth_scale, self.invalid_depth)))
+                except DataError:          # reported when that frame is loaded, not when another one is
+                    continue
+            share = float(np.median(shares)) if shares else 0.0
+            self._fill_gaps = share > LATTICE_SHARE
+            if self._fill_gaps:
+                log.info("%s: %.0f %% of the depth pixels are one-pixel gaps between depth samples (registered "
+                         "depth left unfilled); filling them in every frame (fill_depth_gaps=False or "
+                         "--depth-as-stored keeps them)", self.path, 100 * share)
+        return self._fill_gaps
+
     def load(self, index: int) -> RGBDFrame:
         f = self.files[index]
         rgb = read_color(f.color)
         depth = read_depth(f.depth, self.depth_scale, self.invalid_depth)
+        if self.fills_depth_gaps:
+            depth = fill_gaps(depth)
         if depth.shape != rgb.shape[:2]:
             raise DataError(
                 f"{f.depth}: depth is {depth.shape[1]}x{depth.shape[0]} but colour {f.color.name} is "
@@ -282,3 +311,7 @@ class SubsetSequence(RGBDSequence):
     def gt_poses(self) -> Optional[np.ndarray]:
         gt = self.base.gt_poses
         return None if gt is None else gt[self.indices]
+
+    @property
+    def fills_depth_gaps(self) -> bool:
+        return bool(getattr(self.base, "fills_depth_gaps", False))

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -79,10 +79,12 @@ class FolderSequence(FileSequence):
         depth_scale: raw depth units per metre (else camera_params.json, else 1000).
         fps: timestamps are frame number / fps.
         with_labels: attach label images where present.
+        fill_depth_gaps: fill one-pixel gaps between agreeing depth samples (True, False, "auto": when
+            the sequence's depth is such a lattice; `mvss_geo.depth_gaps`).
     """
 
     def __init__(self, path, K: Optional[np.ndarray] = None, depth_scale: Optional[float] = None,
-                 fps: float = 30.0, with_labels: bool = True) -> None:
+                 fps: float = 30.0, with_labels: bool = True, fill_depth_gaps: Union[bool, str] = "auto") -> None:
         path = Path(path)
         if not path.is_dir():
             raise DataError(f"{path}: not a folder")
@@ -115,4 +117,4 @@ class FolderSequence(FileSequence):
         if fps <= 0:
             raise DataError(f"{path}: fps must be > 0, got {fps}")
         super().__init__(path=path, files=files, K=K, timestamps=np.array(numbers, dtype=np.float64) / fps,
-                         depth_scale=depth_scale, name=path.name)
+                         depth_scale=depth_scale, name=path.name, fill_depth_gaps=fill_depth_gaps)

@@ -69,11 +69,13 @@ class GraspNetSequence(FileSequence):
         fps: timestamps are frame number / fps (GraspNet has no clock; default 1: the frame number).
         K: 3x3 intrinsics of the stored images overriding camK.npy.
         depth_scale: raw depth units per metre (1000).
+        fill_depth_gaps: fill one-pixel gaps between agreeing depth samples (True, False, "auto": when
+            the sequence's depth is such a lattice; `mvss_geo.depth_gaps`).
     """
 
     def __init__(self, path, scene: Optional[int] = None, camera: str = "kinect", eval_crop: bool = False,
                  with_labels: bool = True, fps: float = 1.0, K: Optional[np.ndarray] = None,
-                 depth_scale: float = 1000.0) -> None:
+                 depth_scale: float = 1000.0, fill_depth_gaps: Union[bool, str] = "auto") -> None:
         folder = resolve_camera_folder(path, scene, camera)
         color = scan_numbered(folder / "rgb", NUM_RX)
         depth = scan_numbered(folder / "depth", NUM_RX)
@@ -115,7 +117,7 @@ class GraspNetSequence(FileSequence):
         scene_name = folder.parent.name
         super().__init__(path=folder, files=files, K=K, timestamps=np.array(numbers, dtype=np.float64) / fps,
                          depth_scale=depth_scale, gt_poses=gt, name=f"{scene_name}/{folder.name}",
-                         transform=transform, K_out=K_out)
+                         transform=transform, K_out=K_out, fill_depth_gaps=fill_depth_gaps)
         self.camera = camera
         self.eval_crop = eval_crop
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -62,10 +62,12 @@ class SevenScenesSequence(FileSequence):
         K: 3x3 intrinsics overriding the intrinsics file.
         depth_scale: raw depth units per metre (1000: millimetres).
         with_poses: read `*.pose.txt` as ground truth (gt_poses is None if no frame has one).
+        fill_depth_gaps: fill one-pixel gaps between agreeing depth samples (True, False, "auto": when
+            the sequence's depth is such a lattice; `mvss_geo.depth_gaps`).
     """
 
     def __init__(self, path, fps: float = 30.0, K: Optional[np.ndarray] = None, depth_scale: float = 1000.0,
-                 with_poses: bool = True) -> None:
+                 with_poses: bool = True, fill_depth_gaps: Union[bool, str] = "auto") -> None:
         path = Path(path)
         if not path.is_dir():
             raise DataError(f"{path}: not a folder")
@@ -95,5 +97,5 @@ class SevenScenesSequence(FileSequence):
                 gt = poses
         super().__init__(path=path, files=files, K=K, timestamps=np.array(numbers, dtype=np.float64) / fps,
                          depth_scale=depth_scale, invalid_depth=INVALID_DEPTH, gt_poses=gt,
-                         name=path.name)
+                         name=path.name, fill_depth_gaps=fill_depth_gaps)
         self.frame_folder = folder

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import re
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -94,10 +94,12 @@ class TUMSequence(FileSequence):
         max_dt: maximum colour/depth timestamp difference in seconds (TUM: 0.02).
         max_dt_gt: maximum colour/ground-truth timestamp difference in seconds.
         depth_scale: raw depth units per metre (TUM: 5000).
+        fill_depth_gaps: fill one-pixel gaps between agreeing depth samples (True, False, "auto": when
+            the sequence's depth is such a lattice; `mvss_geo.depth_gaps`).
     """
 
     def __init__(self, path, K: Optional[np.ndarray] = None, max_dt: float = 0.02, max_dt_gt: float = 0.02,
-                 depth_scale: float = DEPTH_FACTOR) -> None:
+                 depth_scale: float = DEPTH_FACTOR, fill_depth_gaps: Union[bool, str] = "auto") -> None:
         path = Path(path)
         if not path.is_dir():
             raise DataError(f"{path}: not a folder")
@@ -144,4 +146,4 @@ class TUMSequence(FileSequence):
                 if not ok.any():
                     gt = None
         super().__init__(path=path, files=files, K=K, timestamps=stamps, depth_scale=depth_scale, gt_poses=gt,
-                         name=path.name)
+                         name=path.name, fill_depth_gaps=fill_depth_gaps)

@@ -12,7 +12,7 @@ import multiprocessing
 import os
 from pathlib import Path
 
-from mvss_geo.command_line import FRAMES_HELP, INTRINSICS_HELP, nonnegative_int, positive_int
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, FRAMES_HELP, INTRINSICS_HELP, nonnegative_int, positive_int
 from mvss_geo.errors import ConfigError
 
 #: --out is checked in `run` (a file for one sequence, a folder for several)
@@ -31,6 +31,7 @@ def add_range_arguments(p: argparse.ArgumentParser, many: bool = False) -> None:
     p.add_argument("--stride", type=positive_int, default=1, help="take every n-th frame (older form of --frames ::STEP)")
     p.add_argument("--layout", default="auto", help="reader layout (auto-detected by default)")
     p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--open3d-threads", type=nonnegative_int, default=0, metavar="N",
                    help="threads Open3D may use: 0 = all cores (real time; Open3D's parallel sums make runs "
                         "differ slightly); 1 = bit-reproducible trajectories, ~1.5x slower on 2 cores")
@@ -45,7 +46,7 @@ def open_input(args: argparse.Namespace):
         frames_to_range(args)
 
     return open_range(args.sequence, args.start, args.end, args.stride, args.layout,
-                      **reader_options(args.intrinsics))
+                      **reader_options(args.intrinsics, args.depth_as_stored))
 
 
 def frames_to_range(args: argparse.Namespace) -> None:
