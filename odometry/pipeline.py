@@ -111,6 +111,7 @@ def report(traj: Trajectory, backend: str, options: dict, sequence: RGBDSequence
     ms = np.asarray(traj.ms_per_frame, dtype=np.float64)
     rep = {
         "sequence": str(sequence.path), "frames": len(traj), "backend": backend, "options": options,
+        "depth_gaps_filled": bool(getattr(sequence, "fills_depth_gaps", False)),
         "ms_per_frame": {"median": float(np.median(ms)), "mean": float(np.mean(ms)), "max": float(np.max(ms)),
                          "total_s": float(ms.sum() / 1000)},
         "unreliable": [{"index": i, "frame": traj.frame_names[i] if i < len(traj.frame_names) else str(i),

@@ -39,6 +39,7 @@ def test_run_writes_tum_and_report(small_7scenes, tmp_path, capsys):
     assert evo.read_tum_trajectory_file(str(out)).num_poses == 7  # evo reads it too
     r = json.loads(rep.read_text())
     assert r["frames"] == 7 and r["unreliable"] == [] and r["metrics"]["ate_m"]["rmse"] < 0.02
+    assert r["depth_gaps_filled"] is False
     assert "ATE rmse" in capsys.readouterr().out
 
 
