@@ -1,7 +1,9 @@
 """Purely geometric tabletop segmentation (no learning, no torch): the reference a robotics user would pick.
 
 1. Back-project the depth (every `stride`-th pixel) and fit the dominant plane by
-   RANSAC (Open3D `segment_plane`), oriented towards the camera: the table.
+   RANSAC (Open3D `segment_plane`), oriented towards the camera: the table. Where that plane is
+   the floor under the table (much of the view lies higher than `max_height_m` above it), the
+   parallel plane of those higher points replaces it (`table_plane`).
 2. Keep points between `plane_dist_m` and `max_height_m` above it (the table and
    whatever lies below it, e.g. the floor, are background), and, by hysteresis, lower
    points down to `grow_sigmas` times the table's measured depth noise: these join an
@@ -40,6 +42,13 @@ from mvss_geo.frame import RGBDFrame
 from mvss_geo.geometry import backproject
 
 log = logging.getLogger(__name__)
+
+#: a plane with more than this share of the view's points over `max_height_m` above it is the floor
+#: under a table (the dominant plane of a view that sees more floor than table), and the table is
+#: looked for among those points
+FLOOR_ABOVE_SHARE = 0.1
+#: ... parallel to the floor within this angle
+TABLE_PARALLEL_DEG = 15.0
 
 
 @dataclass
@@ -93,6 +102,7 @@ class GeometricSegmenter:
             plane = self.fit_plane(xyz[valid])
         if plane is None:
             return labels
+        plane = self.table_plane(xyz[valid], plane)
         height = np.where(valid, xyz @ plane[:3] + plane[3], 0.0)
         strong = valid & (height > self.plane_dist_m) & (height < self.max_height_m)
         if strong.sum() < self.min_points:
@@ -110,6 +120,24 @@ class GeometricSegmenter:
             if self.flat_min_points_factor > 0:
                 self._add_flat_objects(labels, comp, counts)
         return labels
+
+    def table_plane(self, points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+        """`plane`, or the table standing on it where `plane` is the floor: while over FLOOR_ABOVE_SHARE of
+        the points lie more than `max_height_m` above the plane, the plane of those points (seeded
+        `ransac_plane`) replaces it, if it is parallel within TABLE_PARALLEL_DEG and holds at least
+        FLOOR_ABOVE_SHARE of all the points."""
+        for _ in range(2):
+            high = points[points @ plane[:3] + plane[3] > self.max_height_m]
+            if len(high) <= FLOOR_ABOVE_SHARE * len(points):
+                break
+            table = ransac_plane(high, self.plane_dist_m, seed=self.seed)
+            if table is None or abs(float(table[:3] @ plane[:3])) < np.cos(np.radians(TABLE_PARALLEL_DEG)):
+                break
+            if (np.abs(points @ table[:3] + table[3]) <= self.plane_dist_m).sum() < FLOOR_ABOVE_SHARE * len(points):
+                break
+            log.debug("geometric segmenter: the plane found is the floor under a table; the table replaces it")
+            plane = table
+        return plane
 
     def grow_height(self, height: np.ndarray, valid: np.ndarray) -> float:
         """The hysteresis threshold: `grow_sigmas` robust sigmas (1.4826 x median |height|) of the
@@ -204,6 +232,42 @@ class GeometricSegmenter:
         rows = np.minimum(np.arange(frame.height) // s, small.shape[0] - 1)
         cols = np.minimum(np.arange(frame.width) // s, small.shape[1] - 1)
         return small[rows[:, None], cols[None, :]].astype(np.int32)
+
+
+def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
+              max_points: int = 4000) -> Optional[np.ndarray]:
+    """RANSAC plane (a, b, c, d), unit normal, camera origin on the positive side; None below 3 points.
+
+    numpy and seeded, so it is bit-reproducible (open3d's `segment_plane`, used by the geometric
+    segmenter, runs its hypotheses in parallel and is not: a resumed adaptation run would differ).
+    Hypotheses are scored on at most `max_points` points (a seeded subsample); the best plane is
+    refined by least squares on its inliers among all points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 3:
+        return None
+    rng = np.random.default_rng(int(seed))
+    sub = pts if len(pts) <= max_points else pts[rng.choice(len(pts), max_points, replace=False)]
+    tri = sub[rng.integers(0, len(sub), (iterations, 3))]                 # iterations x 3 x 3
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    if not ok.any():
+        return None
+    n, tri = n[ok] / norm[ok, None], tri[ok]
+    d = -(n * tri[:, 0]).sum(1)
+    inliers = (np.abs(sub @ n.T + d) <= dist_m).sum(0)
+    best = int(np.argmax(inliers))
+    plane = np.append(n[best], d[best])
+    close = np.abs(pts @ plane[:3] + plane[3]) <= dist_m
+    if close.sum() >= 3:                                                  # least-squares refinement
+        c = pts[close].mean(0)
+        normal = np.linalg.svd(pts[close] - c, full_matrices=False)[2][-1]
+        plane = np.append(normal, -normal @ c)
+    plane /= np.linalg.norm(plane[:3]) + 1e-12
+    if plane[3] < 0:
+        plane = -plane
+    return plane
 
 
 def _finite_median(values: np.ndarray) -> float:

@@ -4,6 +4,7 @@ import pytest
 
 from mvss_geo.frame import RGBDFrame
 from mvss_geo.geometric_segmenter import GeometricSegmenter
+from mvss_geo.geometry import backproject
 from mvss_geo.metrics import segmentation_prf
 from seg_helpers import box_scene
 
@@ -22,6 +23,26 @@ def _top_down(height: np.ndarray, noise_m: float = 0.001, seed: int = 0) -> RGBD
     depth = 0.7 - height + np.random.default_rng(seed).normal(0, noise_m, height.shape)
     K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
     return RGBDFrame(rgb=np.zeros((h, w, 3), np.uint8), depth_m=depth.astype(np.float32), K=K)
+
+
+def test_geometric_segmenter_takes_the_table_not_the_floor_it_stands_on():
+    # seen from above: mostly floor 1.5 m away, a table top 0.7 m above it on a third of the view, a box on it
+    height = np.zeros((60, 80))
+    height[15:50, 15:60] = 0.7
+    height[25:35, 30:42] = 0.76
+    f = _top_down(height, noise_m=0.001)
+    f.depth_m[:] += 0.8
+    seg = GeometricSegmenter(stride=1, min_points=10)
+    floor = seg.fit_plane(backproject(f.depth_m, f.K).reshape(-1, 3))
+    assert abs(floor[3] - 1.5) < 0.02, "the dominant plane is the floor"
+    lab = seg.segment(f)
+    assert lab.max() == 1 and (lab[25:35, 30:42] == 1).mean() > 0.9 and (lab[lab > 0].size < 200)
+    assert seg.table_plane(backproject(f.depth_m, f.K).reshape(-1, 3), floor)[3] < 0.85  # the table, 0.8 m away
+    box_only = np.zeros((60, 80))
+    box_only[25:35, 30:42] = 0.06
+    plain = _top_down(box_only)                     # no table under the box: nothing to look for above
+    assert seg.table_plane(backproject(plain.depth_m, plain.K).reshape(-1, 3),
+                           seg.fit_plane(backproject(plain.depth_m, plain.K).reshape(-1, 3)))[3] > 0.69
 
 
 def test_geometric_segmenter_hysteresis_and_concave_interiors():

@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-from mvss_geo.geometric_segmenter import GeometricSegmenter
+from mvss_geo.geometric_segmenter import GeometricSegmenter, ransac_plane
 from mvss_geo.geometry import backproject
 
 
@@ -28,48 +28,12 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
     depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
     # the seeded numpy RANSAC below (Open3D's is not repeatable across calls): the same labels for a seed,
     # so a resumed adaptation repeats the uninterrupted one
-    plane = fit_plane(backproject(depth, K)[depth > 0], seg.plane_dist_m, seed=seed)
+    plane = ransac_plane(backproject(depth, K)[depth > 0], seg.plane_dist_m, seed=seed)
     if plane is None:
         return np.where(depth > 0, 0, -1).astype(np.int64)
     labels = seg.segment_small(depth, np.asarray(K, dtype=np.float64), plane=plane).astype(np.int64)
     labels[(labels == 0) & (depth <= 0)] = -1
     return labels
-
-
-def fit_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
-              max_points: int = 4000) -> Optional[np.ndarray]:
-    """RANSAC plane (a, b, c, d), unit normal, camera origin on the positive side; None below 3 points.
-
-    numpy and seeded, so it is bit-reproducible (open3d's `segment_plane`, used by the geometric
-    segmenter, runs its hypotheses in parallel and is not: a resumed adaptation run would differ).
-    Hypotheses are scored on at most `max_points` points (a seeded subsample); the best plane is
-    refined by least squares on its inliers among all points.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if len(pts) < 3:
-        return None
-    rng = np.random.default_rng(int(seed))
-    sub = pts if len(pts) <= max_points else pts[rng.choice(len(pts), max_points, replace=False)]
-    tri = sub[rng.integers(0, len(sub), (iterations, 3))]                 # iterations x 3 x 3
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(n, axis=1)
-    ok = norm > 1e-12
-    if not ok.any():
-        return None
-    n, tri = n[ok] / norm[ok, None], tri[ok]
-    d = -(n * tri[:, 0]).sum(1)
-    inliers = (np.abs(sub @ n.T + d) <= dist_m).sum(0)
-    best = int(np.argmax(inliers))
-    plane = np.append(n[best], d[best])
-    close = np.abs(pts @ plane[:3] + plane[3]) <= dist_m
-    if close.sum() >= 3:                                                  # least-squares refinement
-        c = pts[close].mean(0)
-        normal = np.linalg.svd(pts[close] - c, full_matrices=False)[2][-1]
-        plane = np.append(normal, -normal @ c)
-    plane /= np.linalg.norm(plane[:3]) + 1e-12
-    if plane[3] < 0:
-        plane = -plane
-    return plane
 
 
 def plane_height(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
@@ -78,7 +42,7 @@ def plane_height(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012
     positive, NaN without depth; None when no plane can be fitted. Fit once per view."""
     xyz = backproject(depth_m, K)
     valid = depth_m > 0
-    plane = fit_plane(xyz[valid], plane_dist_m, seed=seed)
+    plane = ransac_plane(xyz[valid], plane_dist_m, seed=seed)
     if plane is None:
         return None
     return np.where(valid, xyz @ plane[:3] + plane[3], np.nan)

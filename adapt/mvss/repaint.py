@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 import torch
 
-from adapt.mvss.pseudo import fit_plane
 from adapt.preprocess import PIXEL_MEAN_RGB
+from mvss_geo.geometric_segmenter import ransac_plane
 
 #: the pattern families drawn from (uniformly)
 PATTERNS = ("flat", "stripes", "checker", "waves", "blotches")
@@ -36,7 +36,7 @@ def table_region(xyz: np.ndarray, valid: np.ndarray, labels: np.ndarray, K: np.n
     its original colour. xyz: H x W x 3 camera-frame points."""
     h, w = labels.shape
     bg = (labels == 0) & valid
-    plane = fit_plane(xyz[bg], seed=seed)
+    plane = ransac_plane(xyz[bg], seed=seed)
     if plane is None:
         return np.zeros((h, w), dtype=bool), np.zeros((h, w, 3), np.float32)
     on = bg & (np.abs(xyz @ plane[:3] + plane[3]) <= ON_PLANE_M)
