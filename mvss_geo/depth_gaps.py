@@ -26,21 +26,32 @@ REL_TOL = 0.03
 LATTICE_SHARE = 0.05
 
 
-def _gaps(depth_m: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """(mask of gap pixels across `axis`, the mean of their two neighbours) of an H x W depth."""
-    d = np.pad(depth_m, 1)
+def _views(depth_m: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pixels, their neighbours before, after) across `axis` as views of the inner rows or columns."""
     if axis == 0:
-        a, b = d[:-2, 1:-1], d[2:, 1:-1]
-    else:
-        a, b = d[1:-1, :-2], d[1:-1, 2:]
-    gap = (depth_m <= 0) & (a > 0) & (b > 0) & (np.abs(a - b) <= ABS_TOL_M + REL_TOL * np.minimum(a, b))
-    return gap, 0.5 * (a + b)
+        return depth_m[1:-1], depth_m[:-2], depth_m[2:]
+    return depth_m[:, 1:-1], depth_m[:, :-2], depth_m[:, 2:]
+
+
+def _gaps(mid: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mask of the gap pixels of `mid` between neighbours `a` and `b` (in-place steps: this runs per frame)."""
+    gap = mid <= 0
+    gap &= a > 0
+    gap &= b > 0
+    tol = np.minimum(a, b)
+    tol *= np.float32(REL_TOL)
+    tol += np.float32(ABS_TOL_M)
+    gap &= np.abs(a - b) <= tol
+    return gap
 
 
 def gap_share(depth_m: np.ndarray) -> float:
     """Share of the pixels that are one-pixel gaps (across either axis) between agreeing valid depth."""
-    depth_m = np.asarray(depth_m, dtype=np.float32)
-    return float((_gaps(depth_m, 0)[0] | _gaps(depth_m, 1)[0]).mean())
+    d = np.asarray(depth_m, dtype=np.float32)
+    gap = np.zeros(d.shape, bool)
+    gap[1:-1] |= _gaps(*_views(d, 0))
+    gap[:, 1:-1] |= _gaps(*_views(d, 1))
+    return float(gap.mean())
 
 
 def fill_gaps(depth_m: np.ndarray, rounds: int = 2) -> np.ndarray:
@@ -48,6 +59,9 @@ def fill_gaps(depth_m: np.ndarray, rounds: int = 2) -> np.ndarray:
     out = np.array(depth_m, dtype=np.float32, copy=True)
     for _ in range(rounds):
         for axis in (0, 1):
-            gap, mean = _gaps(out, axis)
-            out[gap] = mean[gap]
+            mid, a, b = _views(out, axis)
+            gap = _gaps(mid, a, b)
+            mean = a + b
+            mean *= np.float32(0.5)
+            np.copyto(mid, mean, where=gap)
     return out
