@@ -38,13 +38,16 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
 
 def plane_height(depth_m: np.ndarray, K: np.ndarray, plane_dist_m: float = 0.012,
                  seed: int = 0) -> Optional[np.ndarray]:
-    """H x W signed distance of every pixel's point to the view's dominant (RANSAC) plane, camera side
-    positive, NaN without depth; None when no plane can be fitted. Fit once per view."""
+    """H x W signed distance of every pixel's point to the view's table plane (the dominant RANSAC plane,
+    or the table standing on it where that is the floor: `GeometricSegmenter.table_plane`, as the
+    geometric pseudo-labels take it), camera side positive, NaN without depth; None when no plane can be
+    fitted. Fit once per view."""
     xyz = backproject(depth_m, K)
     valid = depth_m > 0
     plane = ransac_plane(xyz[valid], plane_dist_m, seed=seed)
     if plane is None:
         return None
+    plane = GeometricSegmenter(plane_dist_m=plane_dist_m, seed=seed).table_plane(xyz[valid], plane)
     return np.where(valid, xyz @ plane[:3] + plane[3], np.nan)
 
 
