@@ -44,6 +44,22 @@ def test_written_scene_reads_back_like_the_render(tmp_path):
     assert cv2.imread(str(folder / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
     splits = read_splits(tmp_path)
     assert splits["splits"] == {"adapt": [0]} and splits["domain"] == "target" and splits["seed"] == 5
+    objects = json.loads((folder / "synth.json").read_text())["objects"]
+    shown = set(np.unique(np.concatenate([seq[i].labels.ravel() for i in range(3)]))) - {0}
+    assert [o["label"] for o in objects] == list(range(1, len(objects) + 1)) and shown <= {o["label"] for o in objects}
+    assert {o["placement"] for o in objects} == {"scatter"}
+
+
+def test_clutter_scene_records_how_each_object_was_placed(tmp_path):
+    cfg = SynthConfig.for_domain("clutter")
+    write_dataset(tmp_path, cfg, scenes=1, frames=1, seed=0, split="adapt", size=SIZE)
+    objects = json.loads((scene_folder(tmp_path, 0) / "synth.json").read_text())["objects"]
+    from mvss_geo.synth import sample_scene
+
+    scene = sample_scene(cfg, scene_seed(0, "clutter", 0))
+    assert [(o["family"], o["placement"]) for o in objects] == [(o.family, o.placement) for o in scene.objects]
+    assert {o["placement"] for o in objects} <= {"tray", "flat", "packed", "stack", "lean", "touch", "free"}
+    assert cfg.min_objects <= len(objects) <= cfg.max_objects
 
 
 def test_splits_are_disjoint_and_merged(tmp_path):

@@ -5,7 +5,8 @@
     ROOT/scenes/scene_%04d/kinect/
         rgb/%04d.png  depth/%04d.png (uint16 mm)  label/%04d.png (0 background, 1..N objects)
         camK.npy  camera_poses.npy (N x 4 x 4: inv(T_world_cam0) @ T_world_camt)
-        cam0_wrt_table.npy (T_world_cam0, world = table frame)  synth.json  COMPLETE (written last)
+        cam0_wrt_table.npy (T_world_cam0, world = table frame)  synth.json (scene seed, config, and per
+        object its label, family and placement)  COMPLETE (written last)
 
 A scene with COMPLETE is skipped; one without is removed and rendered again. Every file
 is written atomically (mvss_geo.io_utils). Scene ids: split "adapt" (target, clutter) and "train"
@@ -30,6 +31,7 @@ from mvss_geo.io_utils import atomic_save_npy, atomic_write_json
 from mvss_geo.synth.config import SynthConfig
 from mvss_geo.synth.png import encode_png
 from mvss_geo.synth.renderer import Render, render_scene_iter
+from mvss_geo.synth.scene import sample_scene
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +157,8 @@ def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed
         shutil.rmtree(folder)
     poses = []
     K = None
-    for i, r in enumerate(render_scene_iter(config, s_seed, frames, size)):
+    scene = sample_scene(config, s_seed)
+    for i, r in enumerate(render_scene_iter(config, s_seed, frames, size, scene=scene)):
         write_frame(folder, i, r, png_level)
         poses.append(r.T_world_cam)
         K = r.K
@@ -165,7 +168,8 @@ def write_scene(root: Union[str, Path], scene_id: int, config: SynthConfig, seed
     atomic_save_npy(folder / "camK.npy", K)
     atomic_save_npy(folder / "camera_poses.npy", se3_inv(poses_w[0]) @ poses_w)
     atomic_save_npy(folder / "cam0_wrt_table.npy", poses_w[0])
-    atomic_write_json(folder / "synth.json", {**meta, "config": config.to_dict()})
+    objects = [{"label": o.instance, "family": o.family, "placement": o.placement} for o in scene.objects]
+    atomic_write_json(folder / "synth.json", {**meta, "config": config.to_dict(), "objects": objects})
     os.sync()  # the frames are on disk before the marker that says so
     atomic_write_json(complete, meta)
     return True

@@ -171,9 +171,11 @@ def frame_rng(scene_seed: int, index: int) -> np.random.Generator:
 
 
 def render_scene_iter(config: SynthConfig, seed: int, frames: int = 256, size: tuple[int, int] = (640, 480),
-                      threads: int = 1):
-    """Yield Render objects of scene `seed` along its camera path (see render_scene)."""
-    scene = sample_scene(config, seed)
+                      threads: int = 1, scene: Optional[Scene] = None):
+    """Yield Render objects of scene `seed` along its camera path (see render_scene); `scene`: the
+    already drawn `sample_scene(config, seed)`, if the caller needs it too."""
+    if scene is None:
+        scene = sample_scene(config, seed)
     renderer = SceneRenderer(scene, config, size[0], size[1], threads=threads)
     for i, T in enumerate(camera_path(config, seed, frames)):
         yield renderer.render(T, frame_rng(seed, i))

@@ -43,6 +43,7 @@ class SceneObject:
     position: np.ndarray     # (3,) world position of the local origin (z = LIFT_M on the table, higher stacked)
     yaw: float               # radians
     radius: float            # footprint radius (m)
+    placement: str = "scatter"  # clutter layout: how it was placed (clutter.Placed.mode: tray, packed, stack, ...)
 
     @property
     def T_world_obj(self) -> np.ndarray:
@@ -138,7 +139,7 @@ def _clutter_objects(config: SynthConfig, rng: np.random.Generator) -> list[Scen
     for i, p in enumerate(place_clutter(config, rng, LIFT_M)):
         body = _colour(rng, config)
         parts = [ScenePart(m, _object_material(role, m, body, rng, config)) for m, role in p.parts]
-        objects.append(SceneObject(i + 1, p.family, parts, p.position, p.yaw, footprint_radius(p.parts)))
+        objects.append(SceneObject(i + 1, p.family, parts, p.position, p.yaw, footprint_radius(p.parts), p.mode))
     return objects
 
 
