@@ -210,7 +210,7 @@ def parse_intrinsics(text: str) -> "np.ndarray":  # noqa: F821 - numpy imported 
 
 
 DEPTH_AS_STORED_HELP = ("read depth as stored: keep one-pixel gaps between depth samples, which are otherwise "
-                        "filled when the first frame's depth is such a lattice (registered depth left unfilled)")
+                        "filled when the sequence's depth is such a lattice (registered depth left unfilled)")
 
 
 def reader_options(intrinsics: Optional[str], depth_as_stored: bool = False) -> dict:
