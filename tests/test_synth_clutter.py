@@ -11,7 +11,7 @@ from adapt.cli import main
 from mvss_geo.datasets import open_sequence
 from mvss_geo.datasets.graspnet_writer import scene_seed
 from mvss_geo.synth import SynthConfig, render_scene, sample_scene
-from mvss_geo.synth.clutter import GAP_M
+from mvss_geo.synth.clutter import CONTACT_GAP_M, GAP_M, surface_samples
 
 from seg_helpers import warped_label_agreement
 
@@ -43,53 +43,55 @@ def scene3():
     return sample_scene(CLUTTER, 3)
 
 
-def _surface_points(mesh: o3d.geometry.TriangleMesh, spacing: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Points on the triangles (barycentric grids finer than `spacing`) inside the box lo..hi."""
-    v, tri = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
-    a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
-    keep = ((np.minimum(np.minimum(a, b), c) <= hi) & (np.maximum(np.maximum(a, b), c) >= lo)).all(axis=1)
-    a, b, c = a[keep], b[keep], c[keep]
-    edge = np.max([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1), np.linalg.norm(a - c, axis=1)], axis=0)
-    n = np.ceil(edge / spacing).astype(int) + 1
-    out = []
-    for k in np.unique(n):  # one barycentric grid per subdivision count
-        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1))
-        sel = i + j <= k
-        u, w = i[sel] / k, j[sel] / k
-        m = n == k
-        pts = a[m, None] + u[None, :, None] * (b[m, None] - a[m, None]) + w[None, :, None] * (c[m, None] - a[m, None])
-        out.append(pts.reshape(-1, 3))
-    pts = np.concatenate(out) if out else np.zeros((0, 3))
-    return pts[((pts >= lo) & (pts <= hi)).all(axis=1)]
-
-
-def _shared_voxels(a: o3d.geometry.TriangleMesh, b: o3d.geometry.TriangleMesh, voxel: float) -> int:
-    """Number of voxels (of size `voxel`, on a common grid) that both surfaces pass through."""
-    lo = np.maximum(a.get_min_bound(), b.get_min_bound()) - voxel
-    hi = np.minimum(a.get_max_bound(), b.get_max_bound()) + voxel
+def _closest_approach(a: o3d.geometry.TriangleMesh, b: o3d.geometry.TriangleMesh, spacing: float) -> float:
+    """Smallest distance (m) between the surfaces of a and b, from samples `spacing` apart on each (within
+    the overlap of their bounding boxes) against the other's triangles; inf when the boxes are apart.
+    Surfaces that cross come within 0.71 x spacing of each other's samples."""
+    lo = np.maximum(a.get_min_bound(), b.get_min_bound()) - 0.002
+    hi = np.minimum(a.get_max_bound(), b.get_max_bound()) + 0.002
     if (lo > hi).any():
-        return 0
-    keys = []
-    for m in (a, b):
-        c = np.floor(_surface_points(m, 0.7 * voxel, lo, hi) / voxel).astype(np.int64) + 2 ** 20
-        keys.append((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
-    return len(np.intersect1d(keys[0], keys[1]))
+        return np.inf
+    best = np.inf
+    for m, other in ((a, b), (b, a)):
+        pts = surface_samples(m, spacing)
+        pts = pts[((pts >= lo) & (pts <= hi)).all(axis=1)]
+        if len(pts):
+            rc = o3d.t.geometry.RaycastingScene()
+            rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(other))
+            best = min(best, float(rc.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy().min()))
+    return best
 
 
-def test_no_two_objects_share_a_voxel(scenes):
-    """1 mm surface voxels: touching objects keep a gap, none passes through another or the table."""
-    voxel = 0.001
+def test_no_two_objects_interpenetrate(scenes):
+    """Exact meshes, 0.25 mm samples: no two surfaces come within 0.2 mm (crossing surfaces would come
+    within 0.18 mm), none passes through the table."""
+    spacing, min_gap = 0.00025, 0.0002
     for scene in scenes:
         meshes = [_posed_mesh(o) for o in scene.objects]
         assert all(m.get_min_bound()[2] > 0.0 for m in meshes)  # above the table top (z = 0)
         for i in range(len(meshes)):
             for j in range(i + 1, len(meshes)):
-                shared = _shared_voxels(meshes[i], meshes[j], voxel)
-                assert not shared, (f"seed {scene.seed}: objects {i + 1} ({scene.objects[i].family}) and {j + 1} "
-                                    f"({scene.objects[j].family}) share {shared} voxels")
+                gap = _closest_approach(meshes[i], meshes[j], spacing)
+                assert gap >= min_gap, (f"seed {scene.seed}: objects {i + 1} ({scene.objects[i].family}) and {j + 1} "
+                                        f"({scene.objects[j].family}) come {gap * 1000:.2f} mm close")
     # the check sees an interpenetration: an object and a copy of it moved 3 mm sideways
     m = meshes[0]
-    assert _shared_voxels(m, o3d.geometry.TriangleMesh(m).translate((0.003, 0.0, 0.0)), voxel) > 0
+    assert _closest_approach(m, o3d.geometry.TriangleMesh(m).translate((0.003, 0.0, 0.0)), spacing) < min_gap
+
+
+def test_slid_objects_touch_within_a_millimetre(scenes):
+    """Objects slid into contact (touch, packed) close the height field's cell gap: their nearest
+    neighbour (the tray included) is about CONTACT_GAP_M away, not the 1-5 mm of whole cells."""
+    gaps = []
+    for scene in scenes:
+        meshes = [_posed_mesh(o) for o in scene.objects]
+        for i, o in enumerate(scene.objects):
+            if o.placement in ("touch", "packed"):
+                gaps.append(min(_closest_approach(meshes[i], meshes[j], 0.0004) for j in range(len(meshes)) if j != i))
+    gaps = np.array(gaps)
+    assert len(gaps) >= 4
+    assert np.median(gaps) <= CONTACT_GAP_M + 0.0003, gaps
+    assert (gaps <= 0.0015).mean() >= 0.8, gaps
 
 
 def test_objects_touch_stack_lean_and_fill_a_tray(scenes):

@@ -8,7 +8,8 @@ cell corner. With them:
 - *drop*: the object rests where its underside first meets the height field (table, tray floor,
   an earlier object's top face), GAP_M above it;
 - *slide*: an object resting on the table or the tray floor steps towards a neighbour or a wall
-  and stops before it would have to rise: it touches;
+  and stops before it would have to rise; it is then moved on (`snug`) until its exact meshes come
+  CONTACT_GAP_M from what is placed: it touches;
 - *lean*: a book or plate standing on its edge tilts about that edge towards a neighbour until it
   would meet it;
 - *stack*: a drop onto an earlier object is kept when a quarter of the underside rests on top
@@ -16,9 +17,11 @@ cell corner. With them:
 
 In every column an object lies above everything placed before it, so no two objects
 interpenetrate: the underside and top maps are each widened by one cell (minimum / maximum
-filter), which keeps a gap of about a cell or more sideways and GAP_M vertically between the true
-surfaces (the tests check that no two objects share a 1 mm surface voxel). Every random choice
-comes from the scene's generator, so a seed gives the same layout.
+filter), which keeps a gap of up to three cells sideways and GAP_M vertically between the true
+surfaces. A slid object then closes that gap to CONTACT_GAP_M by distances between the meshes
+(sampled surfaces of both sides against the other's triangles), so touching objects show no slot
+a depth camera could see (the tests check that no two surfaces come closer than half of it). Every
+random choice comes from the scene's generator, so a seed gives the same layout.
 """
 from __future__ import annotations
 
@@ -39,7 +42,14 @@ log = logging.getLogger(__name__)
 #: height-field cell (m)
 CELL_M = 0.001
 #: vertical clearance between an object's underside and what it rests on (m)
-GAP_M = 0.002
+GAP_M = 0.0005
+#: gap left between the meshes of an object slid into contact and what it meets (m)
+CONTACT_GAP_M = 0.0005
+#: spacing of the surface samples that measure that gap: every surface point lies within CONTACT_GAP_M
+#: of a sample (0.71 x the spacing at most), so surfaces whose samples keep that gap cannot cross
+SNUG_SAMPLE_M = 0.0007
+#: how far beyond the slide's last free cell the snug search reaches (cells: the maps' widening and a step)
+SNUG_REACH_CELLS = 3.5
 #: underside cells within this of the supporting surface count as resting on it (m)
 CONTACT_TOL_M = 0.003
 #: share of the underside that must rest on top faces for a stacked object to stay
@@ -112,6 +122,36 @@ def _vertices(parts: list[Part]) -> np.ndarray:
     return np.concatenate([np.asarray(m.vertices) for m, _ in parts])
 
 
+def surface_samples(mesh: o3d.geometry.TriangleMesh, spacing: float) -> np.ndarray:
+    """Points on every triangle of `mesh`, deterministic: a grid along the two edges at the triangle's
+    squarest corner (at most `spacing` apart along each), plus points along the third edge; about
+    area / spacing^2 points per triangle however thin it is."""
+    v, tri = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    p = v[tri]                                                   # (T, 3 corners, 3)
+    e1, e2 = np.roll(p, -1, axis=1) - p, np.roll(p, -2, axis=1) - p   # the two edges at each corner
+    sin = np.linalg.norm(np.cross(e1, e2), axis=2) / np.maximum(
+        np.linalg.norm(e1, axis=2) * np.linalg.norm(e2, axis=2), 1e-12)
+    k = np.argmax(sin, axis=1)
+    rows = np.arange(len(tri))
+    a, ab, ac = p[rows, k], e1[rows, k], e2[rows, k]
+    nb = np.ceil(np.linalg.norm(ab, axis=1) / spacing).astype(int) + 1
+    nc = np.ceil(np.linalg.norm(ac, axis=1) / spacing).astype(int) + 1
+    nbc = np.ceil(np.linalg.norm(ac - ab, axis=1) / spacing).astype(int) + 1
+    out = [np.zeros((0, 3))]
+    for key in np.unique(np.stack([nb, nc], axis=1), axis=0):   # one grid per pair of subdivision counts
+        i, j = np.meshgrid(np.arange(key[0] + 1) / key[0], np.arange(key[1] + 1) / key[1])
+        sel = i + j <= 1 + 1e-9
+        u, w = i[sel], j[sel]
+        m = (nb == key[0]) & (nc == key[1])
+        out.append((a[m, None] + u[None, :, None] * ab[m, None] + w[None, :, None] * ac[m, None]).reshape(-1, 3))
+    for n in np.unique(nbc):                                     # the edge opposite the corner
+        m = nbc == n
+        t = np.arange(n + 1) / n
+        b = a[m] + ab[m]
+        out.append((b[:, None] + t[None, :, None] * (ac[m] - ab[m])[:, None]).reshape(-1, 3))
+    return np.concatenate(out)
+
+
 class Shape:
     """An object's parts with a ray-casting scene of them, built once: height maps in any orientation."""
 
@@ -121,6 +161,17 @@ class Shape:
         self._rc = o3d.t.geometry.RaycastingScene()
         for mesh, _ in parts:
             self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+        self._samples: Optional[np.ndarray] = None
+
+    def samples(self) -> np.ndarray:
+        """Surface points of the parts (local frame, SNUG_SAMPLE_M apart), made on first use."""
+        if self._samples is None:
+            self._samples = np.concatenate([surface_samples(m, SNUG_SAMPLE_M) for m, _ in self.parts])
+        return self._samples
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) of points in the local frame to the parts' triangles."""
+        return self._rc.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
 
     def maps(self, R: np.ndarray) -> "_Maps":
         """Height maps of the parts rotated by R (cell centres at (k + 1/2) CELL_M); the top map is cast
@@ -244,6 +295,9 @@ class _Layout:
         self.field = HeightField((self.hx, self.hy))
         self.placed: list[Placed] = []
         self.radius: list[float] = []
+        self._samples: list[np.ndarray] = []        # world surface points of each placed object
+        self._meshes: list[o3d.geometry.TriangleMesh] = []   # and its triangles
+        self._scene: Optional[o3d.t.geometry.RaycastingScene] = None   # their triangles, rebuilt after a commit
 
     # ------------------------------------------------------------ helpers
     def _random_node(self, scale: float = 1.0) -> tuple[int, int]:
@@ -272,15 +326,79 @@ class _Layout:
         return tuple(int(o) for o in owners)
 
     def _commit(self, family: str, parts: list[Part], maps: _Maps, yaw: float, node: tuple[int, int], z: float,
-                mode: str, support: tuple[int, ...] = ()) -> None:
+                mode: str, support: tuple[int, ...] = (), xy: Optional[np.ndarray] = None) -> None:
+        """Place the object at `node` (or at `xy` off the cell grid, entered into the field at its nearest
+        node: within the maps' one-cell widening)."""
         index = len(self.placed)
         stacked = mode in ("stack", "packed")
         level = 1 + max(self.placed[o].level for o in support) if stacked else 1
-        xy = self.field.xy(node)
+        if xy is None:
+            xy = self.field.xy(node)
+        else:
+            node = self.field.node(xy)
         self.field.add(maps, node, z, index)
-        self.placed.append(Placed(family, parts, np.array([xy[0], xy[1], z]), yaw, level, mode, support))
+        position = np.array([xy[0], xy[1], z])
+        self.placed.append(Placed(family, parts, position, yaw, level, mode, support))
         v = _vertices(parts)
         self.radius.append(float(np.hypot(v[:, 0], v[:, 1]).max()))
+        mesh = G()
+        for m, _ in parts:
+            mesh += m
+        mesh = copy.deepcopy(mesh).rotate(_rot_z(yaw), center=(0, 0, 0)).translate(position)
+        self._samples.append(surface_samples(mesh, SNUG_SAMPLE_M).astype(np.float32))
+        self._meshes.append(mesh)
+        self._scene = None
+
+    def _placed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) of world points to the triangles of everything placed."""
+        if self._scene is None:
+            self._scene = o3d.t.geometry.RaycastingScene()
+            for mesh in self._meshes:
+                self._scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+        return self._scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+    def _snug(self, shape: Shape, yaw: float, node: tuple[int, int], z: float,
+              direction: np.ndarray) -> np.ndarray:
+        """xy of the object moved on from `node` along `direction` (row, col) until its surface comes
+        CONTACT_GAP_M from what is placed (both sides' samples against the other's triangles, bisection)."""
+        R = _rot_z(yaw)
+        xy0 = self.field.xy(node)
+        d = np.array([direction[1], direction[0]], float)
+        d /= np.linalg.norm(d)
+        reach = SNUG_REACH_CELLS * CELL_M
+        origin = np.array([xy0[0], xy0[1], z])
+        own = shape.samples() @ R.T + origin
+        margin = reach + 2 * SNUG_SAMPLE_M
+        lo_box, hi_box = own.min(axis=0) - margin, own.max(axis=0) + margin
+        theirs = np.concatenate(self._samples)
+        theirs = theirs[((theirs >= lo_box) & (theirs <= hi_box)).all(axis=1)]
+        # only points that can come within CONTACT_GAP_M over the reach can decide the gap
+        if len(theirs):
+            near = ((own >= theirs.min(axis=0) - margin) & (own <= theirs.max(axis=0) + margin)).all(axis=1)
+            own = own[near]
+            own = own[self._placed_distance(own) <= margin]
+            theirs = theirs[shape.distance((theirs - origin) @ R) <= margin]
+        else:
+            own = own[:0]
+
+        def gap(t: float) -> float:
+            shift = np.array([t * d[0], t * d[1], 0.0])
+            g = np.inf
+            if len(own):
+                g = min(g, float(self._placed_distance(own + shift).min()))
+            if len(theirs):
+                g = min(g, float(shape.distance((theirs - origin - shift) @ R).min()))
+            return g
+
+        if gap(0.0) < CONTACT_GAP_M:
+            return xy0
+        lo, hi = 0.0, reach
+        if gap(hi) >= CONTACT_GAP_M:
+            return xy0 + hi * d
+        for _ in range(6):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if gap(mid) >= CONTACT_GAP_M else (lo, mid)
+        return xy0 + lo * d
 
     def _slide(self, maps: _Maps, start: tuple[int, int], direction: np.ndarray, steps: int,
                floor: float) -> Optional[tuple[tuple[int, int], float]]:
@@ -337,7 +455,8 @@ class _Layout:
             start, reach = self._ray_start(other, maps, d)
             hit = self._slide(maps, start, -d, reach, self.lift)
             if hit is not None and self._in_area(hit[0]):
-                self._commit(family, shape.parts, maps, float(yaw), hit[0], hit[1], "touch", (other,))
+                xy = self._snug(shape, float(yaw), hit[0], hit[1], -d)
+                self._commit(family, shape.parts, maps, float(yaw), hit[0], hit[1], "touch", (other,), xy)
                 return True
         return False
 
@@ -374,10 +493,11 @@ class _Layout:
             u = self.rng.uniform(-0.25, 0.25, 2) * inner
             xy = t.position[:2] + np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
             phi = float(self.rng.uniform(0, 2 * np.pi))
-            hit = self._slide(maps, self.field.node(xy), np.array([np.sin(phi), np.cos(phi)]),
-                              int(max(inner) / CELL_M), floor)
+            direction = np.array([np.sin(phi), np.cos(phi)])
+            hit = self._slide(maps, self.field.node(xy), direction, int(max(inner) / CELL_M), floor)
             if hit is not None:
-                self._commit(family, shape.parts, maps, yaw, hit[0], hit[1], "packed", (tray_index,))
+                xy = self._snug(shape, yaw, hit[0], hit[1], direction)
+                self._commit(family, shape.parts, maps, yaw, hit[0], hit[1], "packed", (tray_index,), xy)
                 return True
         return False
 
