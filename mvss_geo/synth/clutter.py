@@ -295,8 +295,10 @@ class _Layout:
         self.field = HeightField((self.hx, self.hy))
         self.placed: list[Placed] = []
         self.radius: list[float] = []
-        self._samples: list[np.ndarray] = []        # world surface points of each placed object
-        self._meshes: list[o3d.geometry.TriangleMesh] = []   # and its triangles
+        self._meshes: list[o3d.geometry.TriangleMesh] = []   # world triangles of each placed object
+        self._lo: list[np.ndarray] = []                       # and the box around them
+        self._hi: list[np.ndarray] = []
+        self._samples: list[Optional[np.ndarray]] = []        # and its surface points (made when needed)
         self._scene: Optional[o3d.t.geometry.RaycastingScene] = None   # their triangles, rebuilt after a commit
 
     # ------------------------------------------------------------ helpers
@@ -345,9 +347,17 @@ class _Layout:
         for m, _ in parts:
             mesh += m
         mesh = copy.deepcopy(mesh).rotate(_rot_z(yaw), center=(0, 0, 0)).translate(position)
-        self._samples.append(surface_samples(mesh, SNUG_SAMPLE_M).astype(np.float32))
+        self._samples.append(None)
+        self._lo.append(mesh.get_min_bound())
+        self._hi.append(mesh.get_max_bound())
         self._meshes.append(mesh)
         self._scene = None
+
+    def _placed_samples(self, index: int) -> np.ndarray:
+        """World surface points of placed object `index`, made when first needed."""
+        if self._samples[index] is None:
+            self._samples[index] = surface_samples(self._meshes[index], SNUG_SAMPLE_M).astype(np.float32)
+        return self._samples[index]
 
     def _placed_distance(self, points: np.ndarray) -> np.ndarray:
         """Distance (m) of world points to the triangles of everything placed."""
@@ -370,9 +380,11 @@ class _Layout:
         own = shape.samples() @ R.T + origin
         margin = reach + 2 * SNUG_SAMPLE_M
         lo_box, hi_box = own.min(axis=0) - margin, own.max(axis=0) + margin
-        theirs = np.concatenate(self._samples)
-        theirs = theirs[((theirs >= lo_box) & (theirs <= hi_box)).all(axis=1)]
         # only points that can come within CONTACT_GAP_M over the reach can decide the gap
+        nearby = [self._placed_samples(i) for i, (lo, hi) in enumerate(zip(self._lo, self._hi))
+                  if (lo <= hi_box).all() and (hi >= lo_box).all()]
+        theirs = np.concatenate(nearby) if nearby else np.zeros((0, 3), np.float32)
+        theirs = theirs[((theirs >= lo_box) & (theirs <= hi_box)).all(axis=1)]
         if len(theirs):
             near = ((own >= theirs.min(axis=0) - margin) & (own <= theirs.max(axis=0) + margin)).all(axis=1)
             own = own[near]
