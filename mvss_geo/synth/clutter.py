@@ -20,7 +20,7 @@ interpenetrate: the underside and top maps are each widened by one cell (minimum
 filter), which keeps a gap of up to three cells sideways and GAP_M vertically between the true
 surfaces. A slid object then closes that gap to CONTACT_GAP_M by distances between the meshes
 (sampled surfaces of both sides against the other's triangles), so touching objects show no slot
-a depth camera could see (the tests check that no two surfaces come closer than half of it). Every
+a depth camera could see (the tests check that no two surfaces come within 0.2 mm). Every
 random choice comes from the scene's generator, so a seed gives the same layout.
 """
 from __future__ import annotations
