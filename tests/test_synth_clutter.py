@@ -173,3 +173,21 @@ def test_cli_writes_a_clutter_dataset(tmp_path, capsys):
     ref = render_scene(CLUTTER, scene_seed(4, "clutter", 100), frames=2, size=SIZE)
     assert np.array_equal(seq[1].labels, ref[1].labels) and np.array_equal(seq[1].rgb, ref[1].rgb)
     assert scene_seed(4, "clutter", 100) != scene_seed(4, "target", 100)
+
+
+def test_an_open_mug_wall_is_in_the_height_maps():
+    """The wall of an open mug has no thickness, so vertical rays pass beside it; its cells must still
+    hold the rim's height, or a neighbour is placed through the wall."""
+    from mvss_geo.synth.clutter import CELL_M, Shape
+    from mvss_geo.synth.shapes import mug
+
+    parts = mug(np.random.default_rng(3))
+    body = np.asarray(parts[0][0].vertices)
+    r, h = float(np.hypot(body[:, 0], body[:, 1]).max()), float(body[:, 2].max())
+    maps = Shape(parts).maps(np.eye(3))
+    angles = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    cols = np.floor(r * np.cos(angles) / CELL_M).astype(int) + maps.m
+    rows = np.floor(r * np.sin(angles) / CELL_M).astype(int) + maps.m
+    assert (maps.top[rows, cols] >= h - 0.001).all()
+    # inside the wall the map sees the mug's inner bottom, far below the rim
+    assert maps.top[maps.m, maps.m] < h / 2

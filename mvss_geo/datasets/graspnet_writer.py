@@ -40,7 +40,7 @@ SPLITS = {"target": {"adapt": 0, "heldout": 100}, "clutter": {"adapt": 0, "heldo
 PNG_LEVEL = 1
 CAMERA = "kinect"
 #: bumped when the same seed and config render different images; recorded with every scene
-GENERATOR_VERSION = 6
+GENERATOR_VERSION = 7
 
 
 def scene_seed(seed: int, domain: str, scene_id: int) -> int:

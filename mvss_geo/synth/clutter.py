@@ -99,6 +99,8 @@ class _Maps:
             t = self.shape._cast(self.R, self.m, self.box, up=False, level=self.above)
             top = np.full((2 * self.m, 2 * self.m), -EMPTY, np.float32)
             top[self.box] = np.where(np.isfinite(t), self.above - t, -EMPTY)
+            rows, cols, z = self.shape.rim_cells(self.R, self.m)
+            np.maximum.at(top, (rows, cols), z)
             self._top = cv2.dilate(top, np.ones((3, 3), np.uint8))
         return self._top
 
@@ -152,6 +154,22 @@ def surface_samples(mesh: o3d.geometry.TriangleMesh, spacing: float) -> np.ndarr
     return np.concatenate(out)
 
 
+def _open_edge_points(mesh: o3d.geometry.TriangleMesh, spacing: float) -> np.ndarray:
+    """Points at most `spacing` apart along the edges of `mesh` that belong to one triangle only (the rim
+    of an open surface); none for a closed mesh."""
+    tri = np.asarray(mesh.triangles)
+    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    unique, count = np.unique(edges, axis=0, return_counts=True)
+    rim = unique[count == 1]
+    if not len(rim):
+        return np.zeros((0, 3))
+    v = np.asarray(mesh.vertices)
+    a, b = v[rim[:, 0]], v[rim[:, 1]]
+    n = int(np.ceil(np.linalg.norm(b - a, axis=1).max() / spacing)) + 1
+    t = np.linspace(0.0, 1.0, n)
+    return (a[:, None] + t[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+
+
 class Shape:
     """An object's parts with a ray-casting scene of them, built once: height maps in any orientation."""
 
@@ -162,6 +180,7 @@ class Shape:
         for mesh, _ in parts:
             self._rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
         self._samples: Optional[np.ndarray] = None
+        self.rims = np.concatenate([_open_edge_points(m, CELL_M / 2) for m, _ in parts])
 
     def samples(self) -> np.ndarray:
         """Surface points of the parts (local frame, SNUG_SAMPLE_M apart), made on first use."""
@@ -188,10 +207,23 @@ class Shape:
         hit[box] = np.isfinite(t)
         bottom = np.full((2 * m, 2 * m), EMPTY, np.float32)
         bottom[box] = np.where(np.isfinite(t), float(v[:, 2].min()) - 1.0 + t, EMPTY)
+        rows, cols, z = self.rim_cells(R, m)
+        hit[rows, cols] = True
+        np.minimum.at(bottom, (rows, cols), z)
         bottom = cv2.erode(bottom, np.ones((3, 3), np.uint8))
         rows, cols = np.nonzero(hit)
         return _Maps(m, bottom, bottom < EMPTY / 2, (float(rows.mean()) - m + 0.5, float(cols.mean()) - m + 0.5),
                      self, R, box, float(v[:, 2].max()) + 1.0)
+
+    def rim_cells(self, R: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(row, col, height) of the open edges' points rotated by R on the (2m x 2m) map. A wall with no
+        thickness (an open mug's) stands under its rim, and vertical rays pass beside it: its cells get
+        the rim's height."""
+        p = self.rims @ R.T
+        cols = np.floor(p[:, 0] / CELL_M).astype(int) + m
+        rows = np.floor(p[:, 1] / CELL_M).astype(int) + m
+        keep = (rows >= 0) & (rows < 2 * m) & (cols >= 0) & (cols < 2 * m)
+        return rows[keep], cols[keep], p[keep, 2].astype(np.float32)
 
     def _cast(self, R: np.ndarray, m: int, box: tuple[slice, slice], up: bool, level: float) -> np.ndarray:
         """Distances along vertical rays from height `level` (upwards or downwards) through the cells of `box`."""
