@@ -235,11 +235,11 @@ class GeometricSegmenter:
 
 
 def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 200, seed: int = 0,
-              max_points: int = 4000) -> Optional[np.ndarray]:
+                 max_points: int = 4000) -> Optional[np.ndarray]:
     """RANSAC plane (a, b, c, d), unit normal, camera origin on the positive side; None below 3 points.
 
-    numpy and seeded, so it is bit-reproducible (open3d's `segment_plane`, used by the geometric
-    segmenter, runs its hypotheses in parallel and is not: a resumed adaptation run would differ).
+    numpy and seeded, so it is bit-reproducible (open3d's `segment_plane`, used by `fit_plane`, runs its
+    hypotheses in parallel and is not: a resumed adaptation run would differ).
     Hypotheses are scored on at most `max_points` points (a seeded subsample); the best plane is
     refined by least squares on its inliers among all points.
     """

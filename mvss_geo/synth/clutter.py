@@ -377,8 +377,8 @@ class _Layout:
         self.radius.append(float(np.hypot(v[:, 0], v[:, 1]).max()))
         mesh = G()
         for m, _ in parts:
-            mesh += m
-        mesh = copy.deepcopy(mesh).rotate(_rot_z(yaw), center=(0, 0, 0)).translate(position)
+            mesh += m                                           # a new mesh: the parts stay as they are
+        mesh.rotate(_rot_z(yaw), center=(0, 0, 0)).translate(position)
         self._samples.append(None)
         self._lo.append(mesh.get_min_bound())
         self._hi.append(mesh.get_max_bound())
