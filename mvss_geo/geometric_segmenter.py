@@ -1,5 +1,7 @@
 """Purely geometric tabletop segmentation (no learning, no torch): the reference a robotics user would pick.
 
+0. Depth on a quantisation lattice (Kinect v1 at range: terraces a centimetre apart) is smoothed
+   first (`mvss_geo.depth_quantisation`); other depth is used as it is.
 1. Back-project the depth (every `stride`-th pixel) and fit the dominant plane by
    RANSAC (Open3D `segment_plane`), oriented towards the camera: the table. Where that plane is
    the floor under the table (much of the view lies higher than `max_height_m` above it), the
@@ -38,6 +40,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from mvss_geo.depth_quantisation import quantisation_step, smooth_quantised
 from mvss_geo.frame import RGBDFrame
 from mvss_geo.geometry import backproject
 
@@ -69,6 +72,7 @@ class GeometricSegmenter:
     jump_ratio: float = 2.0       # cut a link this many x longer than the steps before and after it (0: off)
     jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
     off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
+    dequantise_radius: int = 2    # quantised depth (a lattice of steps): smoothed over this window radius first (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
     seed: int = 0
@@ -95,6 +99,10 @@ class GeometricSegmenter:
         (e.g. with a seeded RANSAC of its own); default: `fit_plane` (Open3D's RANSAC).
         """
         h, w = depth_m.shape
+        if self.dequantise_radius > 0:
+            step = quantisation_step(depth_m)
+            if step > 0:
+                depth_m = smooth_quantised(depth_m, step, self.dequantise_radius)
         xyz = backproject(depth_m, K)
         valid = depth_m > 0
         labels = np.zeros((h, w), dtype=np.int32)
