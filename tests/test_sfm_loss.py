@@ -89,7 +89,7 @@ def test_loss_decreases_over_a_few_steps():
         opt.zero_grad()
         out.loss.backward()
         opt.step()
-        losses.append(float(out.loss))
+        losses.append(float(out.loss.detach()))
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:3])
     assert set(out.stats) >= {"photo", "reg", "valid", "mask"}
 
