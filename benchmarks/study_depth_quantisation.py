@@ -5,10 +5,11 @@ For every `--every`-th frame of each sequence: whether its depth lies on an inve
 pixel) and at the trainer's (160 px wide, nearest), the step found, and the geometric segmenter's
 segments per frame without and with the smoothing (`GeometricSegmenter(dequantise_radius=0)` against the
 default). A labelled sequence (a synthetic GraspNet scene) also gets Overlap / Boundary F both ways.
-The median cost of detecting and smoothing one working-resolution frame is printed last.
+The median cost of detecting and smoothing one working-resolution frame is printed last. `--png PATH`
+writes the first frame of the first sequence as RGB | segments without | with the smoothing.
 
     OMP_NUM_THREADS=1 python benchmarks/study_depth_quantisation.py ../shared/data/7scenes-redkitchen \
-        ../shared/data/tote-sample ../shared/data/ucn-demo --every 10
+        ../shared/data/tote-sample ../shared/data/ucn-demo --every 10 --png docs/img/kitchen_quantised_depth.png
     # a labelled check: synthetic scenes with the sensor's disparity rounding and no noise after it, far away
     mvss synth --domain target --scenes 4 --frames 16 --split heldout --seed S --depth-noise 0 \
         --set 'radius_m=[1.4,2.4]' --out runs/quant/heldout_sS
@@ -22,10 +23,25 @@ import time
 import numpy as np
 
 
+def write_comparison(path: str, rgb: np.ndarray, without: np.ndarray, with_smoothing: np.ndarray) -> None:
+    """RGB | segments without | with the smoothing, captioned, halved, as a PNG (written atomically)."""
+    import cv2
+
+    from mvss_geo.cli.fuse import captioned
+    from mvss_geo.io_utils import atomic_imwrite
+    from mvss_geo.seg_eval import overlay_labels
+
+    tiles = [rgb, overlay_labels(rgb, without), overlay_labels(rgb, with_smoothing)]
+    tiles = [cv2.resize(t, (t.shape[1] // 2, t.shape[0] // 2), interpolation=cv2.INTER_AREA) for t in tiles]
+    names = ["RGB", f"without: {int(without.max())} segments", f"smoothed: {int(with_smoothing.max())} segments"]
+    atomic_imwrite(path, captioned(tiles, names))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sequences", nargs="+", help="RGB-D sequence folders (any layout open_sequence reads)")
     p.add_argument("--every", type=int, default=10)
+    p.add_argument("--png", help="write RGB | without | with smoothing of the first frame here")
     args = p.parse_args()
     from adapt.preprocess import resize_frame_arrays
     from mvss_geo.datasets import open_sequence
@@ -51,6 +67,8 @@ def main() -> int:
             steps.append(step)
             found160.append(quantisation_step(resize_frame_arrays(f, (160, 120))[1]) > 0)
             a, b = raw.segment(f), default.segment(f)
+            if args.png and path == args.sequences[0] and i == 0:
+                write_comparison(args.png, f.rgb, a, b)
             n_raw.append(int(a.max()))
             n_default.append(int(b.max()))
             if f.labels is not None:

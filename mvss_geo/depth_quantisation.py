@@ -4,8 +4,8 @@ Structured-light and stereo depth cameras measure disparity, which they round to
 (Kinect v1: 1/8 px); depth comes out on a lattice whose spacing grows as z^2 (about 0.003 z^2 m, 9 mm
 at 1.8 m). A surface then reads as flat terraces with steps between them, and anything that looks at
 depth differences between neighbouring pixels (normals, folds, steps) sees an edge at every step. In
-inverse depth u = 1 / z the lattice is uniform (du = dz / z^2), so one edge-preserving mean over neighbours within a
-few steps turns the terraces back into the surface and leaves real depth edges,
+inverse depth u = 1 / z the lattice is uniform (du = dz / z^2), so one edge-preserving mean over the
+neighbours within a few steps turns the terraces back into the surface and leaves real depth edges,
 which span many steps, alone.
 
 Detection is by the data, not by the camera's name: on a lattice the inverse depths of neighbouring
