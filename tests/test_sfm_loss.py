@@ -121,6 +121,6 @@ def test_pose_loss_with_depth_weight_needs_and_uses_the_reference_depth():
     out = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], cfg, b["depth_r"])
     plain = pose_loss(net, b["target"], b["ref"], b["depth_t"], b["K"], PoseLossConfig(use_exp=False))
     assert out.stats["depth"] > 0
-    assert abs(float(out.loss) - float(plain.loss) - 10.0 * out.stats["depth"]) < 1e-5
+    assert abs(float(out.loss.detach()) - float(plain.loss.detach()) - 10.0 * out.stats["depth"]) < 1e-5
     with pytest.raises(ValueError, match="depth_weight"):
         PoseLossConfig(depth_weight=-1)
