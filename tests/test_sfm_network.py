@@ -10,7 +10,8 @@ from adapt.pose.network import PoseExpNet, pose_vec_to_mat
 def test_output_shapes_and_ranges():
     torch.manual_seed(0)
     net = PoseExpNet()
-    pose, masks = net(torch.rand(2, 3, 48, 64) * 2 - 1, torch.rand(2, 3, 48, 64) * 2 - 1)
+    with torch.no_grad():
+        pose, masks = net(torch.rand(2, 3, 48, 64) * 2 - 1, torch.rand(2, 3, 48, 64) * 2 - 1)
     assert pose.shape == (2, 1, 6)
     assert [tuple(m.shape) for m in masks] == [(2, 1, 48, 64), (2, 1, 24, 32), (2, 1, 12, 16), (2, 1, 6, 8)]
     assert all(float(m.min()) > 0 and float(m.max()) < 1 for m in masks)

@@ -45,11 +45,12 @@ def test_symmetric_output_is_negated_when_the_images_swap():
     torch.manual_seed(0)
     net = PoseExpNet(symmetric=True)
     a, b = torch.rand(2, 3, 48, 64) * 2 - 1, torch.rand(2, 3, 48, 64) * 2 - 1
-    p_ab, masks = net(a, b)
-    p_ba, _ = net(b, a)
+    with torch.no_grad():
+        p_ab, masks = net(a, b)
+        p_ba, _ = net(b, a)
+        p_aa, _ = net(a, a)
     torch.testing.assert_close(p_ab, -p_ba)
     assert float(p_ab.abs().max()) > 0 and [tuple(m.shape) for m in masks][0] == (2, 1, 48, 64)
-    p_aa, _ = net(a, a)
     assert float(p_aa.abs().max()) == 0.0  # the same image twice: no motion
 
 
