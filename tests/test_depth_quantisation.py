@@ -73,3 +73,13 @@ def test_kinect_depth_of_the_kitchen_is_found_on_its_lattice():
 
     frame = open_sequence(KITCHEN)[0]
     assert quantisation_step(frame.depth_m) == pytest.approx(KINECT_STEP, rel=0.03)
+
+
+def test_the_adaptations_geometric_pseudo_labels_get_the_smoothing_too():
+    from adapt.mvss.pseudo import geometric_pseudo_labels
+
+    f = _far_table(True)
+    labels = geometric_pseudo_labels(f.depth_m, f.K)
+    raw = geometric_pseudo_labels(f.depth_m, f.K, dequantise_radius=0)
+    assert labels.max() == 2 and segmentation_prf(f.labels, np.maximum(labels, 0)).overlap_f > 0.95
+    assert raw.max() > 2
