@@ -102,10 +102,10 @@ def smooth_quantised(depth_m: np.ndarray, step: float, radius: int = 2, cutoff_s
     cutoff = cutoff_steps * step
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
-            un = up[radius + dy:radius + dy + h, radius + dx:radius + dx + w]
-            use = vp[radius + dy:radius + dy + h, radius + dx:radius + dx + w]
-            use = use & (np.abs(un - u - gy * dy - gx * dx) <= cutoff)
-            total += np.where(use, un - gy * dy - gx * dx, 0.0)
+            window = (slice(radius + dy, radius + dy + h), slice(radius + dx, radius + dx + w))
+            carried = up[window] - gy * dy - gx * dx          # the neighbour moved to the centre along the plane
+            use = vp[window] & (np.abs(carried - u) <= cutoff)
+            total += np.where(use, carried, 0.0)
             count += use
     out = d.copy()
     out[valid] = (1.0 / (total[valid] / count[valid])).astype(d.dtype)
