@@ -11,6 +11,7 @@ timings are the backends' own (no disk reads).
     python benchmarks/bench_odometry.py --sequences kitchen-0-99,tote --backends baseline,posegraph
     python benchmarks/bench_odometry.py --summary runs/odometry/a.json runs/odometry/b.json   # merge runs
     python benchmarks/bench_odometry.py --quick               # 60 frames per sequence, a smoke run
+    python benchmarks/bench_odometry.py --sequences real --backends 'kiss,kiss(voxel_per_depth=0.025)'   # an option
 
 Sequences (comma-separated, or a preset):
   kitchen-A-B    7-Scenes redkitchen frames A..B (inclusive); `kitchen` = kitchen-0-299
@@ -48,6 +49,8 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+
+from odometry.pipeline import parse_backend_specs
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MVSS_SHARED_DATA", ROOT.parent / "shared" / "data"))
@@ -136,12 +139,27 @@ def load_sequence(name: str, synth_dir: Path, quick: bool = False):
     return InMemorySequence(frames=frames, name=name)
 
 
+def backend_spec(label: str) -> tuple[str, dict]:
+    """(backend, options) of a label: one of BACKENDS, or a backend with options, `kiss(voxel_per_depth=0.02)`
+    (options in parentheses, `;`-separated, as `odometry compare --backends` reads them)."""
+    from odometry.registry import available, check_options
+
+    if label in BACKENDS:
+        return BACKENDS[label]
+    (_, backend, options), = parse_backend_specs(label)
+    if backend not in available():
+        raise SystemExit(f"unknown backend {backend!r} in {label!r}; labels: {', '.join(BACKENDS)}, or one of "
+                         f"{', '.join(available())} with options in parentheses")
+    check_options(backend, options)
+    return backend, options
+
+
 def run_one(seq, label: str, keep_trajectory: bool = False) -> dict:
     from mvss_geo.errors import TrajectoryError
     from mvss_geo.metrics import ate, rpe
     from odometry.registry import create
 
-    backend, options = BACKENDS[label]
+    backend, options = backend_spec(label)
     src = create(backend, **options)
     t0 = time.perf_counter()
     traj = src.track(seq)
@@ -286,7 +304,8 @@ def write_outputs(out: Path, cmd: str, machine: dict, rows: list[dict], agreemen
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sequences", default="real", help="sequence names or presets (see above)")
-    p.add_argument("--backends", default=DEFAULT_BACKENDS, help=f"labels from: {', '.join(BACKENDS)}")
+    p.add_argument("--backends", default=DEFAULT_BACKENDS,
+                   help=f"labels from: {', '.join(BACKENDS)}; or a backend with options, 'kiss(voxel_per_depth=0.02)'")
     p.add_argument("--out", default=str(ROOT / "runs" / "odometry" / "bench.json"))
     p.add_argument("--synth-dir", default=str(ROOT / "runs" / "odometry" / "synth_target"))
     p.add_argument("--quick", action="store_true", help="60 frames per sequence")
@@ -306,12 +325,11 @@ def main(argv=None) -> int:
     from odometry.base import PoseSource
 
     PoseSource.open3d_threads = args.open3d_threads
-    labels = [b.strip() for b in args.backends.split(",") if b.strip()]
+    labels = [label for label, _, _ in parse_backend_specs(args.backends)]
     if "baseline" not in labels:
         labels.insert(0, "baseline")
-    unknown = [b for b in labels if b not in BACKENDS]
-    if unknown:
-        raise SystemExit(f"unknown backend label(s) {unknown}; choose from {', '.join(BACKENDS)}")
+    for label in labels:
+        backend_spec(label)
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
                "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "open3d_threads": args.open3d_threads,
                "load_avg_start": os.getloadavg()}

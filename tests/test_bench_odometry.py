@@ -58,3 +58,15 @@ def test_own_errors_recover_independent_errors_from_pairwise_distances():
     own = _bench().own_errors(matrix)
     assert own == pytest.approx(e, abs=1e-6)
     assert _bench().own_errors({"a": {"b": (0.01, 0.0)}, "b": {"a": (0.01, 0.0)}}) == {}
+
+
+def test_a_backend_label_may_carry_options():
+    b = _bench()
+    assert b.backend_spec("kiss(voxel_per_depth=0.02;downsample=1)") == (
+        "kiss", {"voxel_per_depth": 0.02, "downsample": 1})
+    assert b.backend_spec("baseline")[0] == "rgbd"
+    with pytest.raises(SystemExit, match="unknown backend 'nope'"):
+        b.backend_spec("nope(x=1)")
+    from mvss_geo.errors import ConfigError
+    with pytest.raises(ConfigError, match="takes no option"):
+        b.backend_spec("kiss(voxel=1)")
