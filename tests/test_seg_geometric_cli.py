@@ -203,3 +203,59 @@ def test_pretrain_renders_the_scenes_of_several_data_seeds(tmp_path, capsys):
     assert main(common + ["--data-seed", "4", "--cache", str(cache), "--out", str(tmp_path / "b.pt")]) == 1
     assert main(common + ["--data-seed", "4", "4", "--out", str(tmp_path / "c.pt")]) == 1
     assert "given twice" in capsys.readouterr().err
+
+
+def _ray_cast_boxes(boxes: list, w: int = 80, h: int = 60, f: float = 70.0, eye=(0.0, -0.35, 0.55),
+                    down_deg: float = 40.0) -> tuple[RGBDFrame, np.ndarray]:
+    """Depth of axis-aligned boxes (world z up) seen by a camera at `eye` looking along +y, tilted down;
+    returns the frame and the index of the box each pixel sees (-1: none)."""
+    K = np.array([[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u)], axis=-1)
+    c, s = np.cos(np.radians(down_deg)), np.sin(np.radians(down_deg))
+    R = np.stack([[1.0, 0, 0], [0, -s, -c], [0, c, -s]], axis=1)  # columns: image right, down, forward
+    d = rays @ R.T                                               # world directions, depth = ray parameter
+    depth, hit = np.full((h, w), np.inf), np.full((h, w), -1)
+    for k, (lo, hi) in enumerate(boxes):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t0 = (np.asarray(lo) - eye) / d
+            t1 = (np.asarray(hi) - eye) / d
+        near = np.nanmax(np.minimum(t0, t1), axis=-1)
+        far = np.nanmin(np.maximum(t0, t1), axis=-1)
+        ok = (near <= far) & (near > 0) & (near < depth)
+        depth[ok], hit[ok] = near[ok], k
+    depth[~np.isfinite(depth)] = 0
+    return RGBDFrame(rgb=np.zeros((h, w, 3), np.uint8), depth_m=depth.astype(np.float32), K=K), hit
+
+
+def test_geometric_segmenter_drops_what_does_not_stand_on_the_table():
+    # a room, not a tabletop: a table, a box on it, and behind the table a kitchen counter whose front
+    # rises from the floor to 15 cm above the table's height
+    boxes = [((-1, -1, -0.03), (1, 0.45, 0)),                    # 0 table top
+             ((-0.05, 0.0, 0), (0.05, 0.1, 0.06)),               # 1 box on it
+             ((-2, 0.65, -0.75), (2, 1.2, 0.15)),                # 2 counter
+             ((-3, -3, -0.8), (3, 3, -0.75))]                    # 3 floor
+    frame, hit = _ray_cast_boxes(boxes)
+    assert (hit == 2).sum() > 300 and (hit == 1).sum() > 20
+    every = GeometricSegmenter(stride=1, min_points=10).segment(frame)
+    assert (every[hit == 2] > 0).mean() > 0.3, "without the support test the counter's top part is an object"
+    lab = GeometricSegmenter(stride=1, min_points=10, support_share=0.5).segment(frame)
+    assert (lab[hit == 2] == 0).all()
+    assert (lab[hit == 1] > 0).mean() > 0.8 and lab.max() == 1
+
+
+def test_an_object_whose_foot_is_out_of_view_still_stands_on_the_table():
+    # a table seen obliquely from 0.8 m, a box 15 cm high standing at the image's bottom edge: its base
+    # is out of view, so no table is seen under it, and the table may go on there
+    h, w = 60, 80
+    K = np.array([[80.0, 0, w / 2 - 0.5], [0, 80.0, h / 2 - 0.5], [0, 0, 1]])
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    normal = np.array([0.0, -np.sin(np.radians(50)), -np.cos(np.radians(50))])   # faces the camera
+    offset = 0.8 * np.cos(np.radians(50))
+    depth = offset / -(rays @ normal)                                            # the table plane
+    box = (v >= 48) & (u >= 30) & (u < 50)                                       # the box's top at 15 cm
+    depth[box] = (offset - 0.15) / -(rays[box] @ normal)
+    frame = RGBDFrame(rgb=np.zeros((h, w, 3), np.uint8), depth_m=depth.astype(np.float32), K=K)
+    lab = GeometricSegmenter(stride=1, min_points=10, support_share=0.5).segment(frame)
+    assert lab.max() == 1 and (lab[box] == 1).mean() > 0.9
