@@ -52,8 +52,6 @@ log = logging.getLogger(__name__)
 FLOOR_ABOVE_SHARE = 0.1
 #: ... parallel to the floor within this angle
 TABLE_PARALLEL_DEG = 15.0
-#: `support_share` judges a segment only where this share of its points have their foot in sight
-SUPPORT_EVIDENCE = 0.2
 
 
 @dataclass
@@ -75,7 +73,6 @@ class GeometricSegmenter:
     jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
     off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
     dequantise_radius: int = 2    # quantised depth (a lattice of steps): smoothed over this window radius first (0: off)
-    support_share: float = 0.0    # a segment whose feet show the table (or an object) this rarely is background (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
     seed: int = 0
@@ -130,61 +127,7 @@ class GeometricSegmenter:
             self._fill_interiors(labels, height, valid, 0.5 * grow)
             if self.flat_min_points_factor > 0:
                 self._add_flat_objects(labels, comp, counts)
-        if self.support_share > 0:
-            labels = self._drop_unsupported(labels, xyz, valid, height, plane, K)
         return labels
-
-    def _drop_unsupported(self, labels: np.ndarray, xyz: np.ndarray, valid: np.ndarray, height: np.ndarray,
-                          plane: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """Labels with the segments that do not stand on the table made background (renumbered 1..N in order).
-
-        Each point of a segment is dropped along the plane's normal to its foot on the plane, and the view
-        is looked up where that foot projects. Where the view sees the foot itself (depth within
-        2 x `plane_dist_m`), it shows either a level surface at the plane's height (the table) or another
-        segment (what the object stands on): support; or something else, e.g. the same wall going on below
-        the table's height: no support. Where the view sees past the foot, there is no table there: no
-        support. A foot hidden behind something, out of view or without depth says nothing. A segment with
-        SUPPORT_EVIDENCE of its feet in sight whose support share is below `support_share` is background: a wall, a counter behind the
-        table or the back of a chair beside it rises above the table plane without standing on it. So is
-        a segment with less in sight whose feet hide mostly behind such segments.
-        """
-        h, w = labels.shape
-        obj = (valid & (labels > 0)).ravel()
-        n = plane[:3]
-        feet = xyz.reshape(-1, 3)[obj] - height.ravel()[obj, None] * n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            col = np.rint(K[0, 0] * feet[:, 0] / feet[:, 2] + K[0, 2])
-            row = np.rint(K[1, 1] * feet[:, 1] / feet[:, 2] + K[1, 2])
-        seen = (feet[:, 2] > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        pix = np.zeros(len(feet), dtype=np.int64)
-        pix[seen] = row[seen].astype(np.int64) * w + col[seen].astype(np.int64)
-        seen &= valid.ravel()[pix]
-        observed = xyz.reshape(-1, 3)[pix, 2]
-        tol = 2.0 * self.plane_dist_m
-        at_foot = seen & (np.abs(observed - feet[:, 2]) <= tol)
-        past_foot = seen & (observed > feet[:, 2] + tol)
-        ids = labels.ravel()[obj]
-        below = labels.ravel()[pix]
-        level = _level_surface(xyz, valid & (labels == 0), n, height, self.plane_dist_m).ravel()[pix]
-        support = at_foot & (level | ((below > 0) & (below != ids)))
-        against = past_foot | (at_foot & ~support & (below != ids))
-        m = labels.max() + 1
-        pro = np.bincount(ids, weights=support, minlength=m)
-        con = np.bincount(ids, weights=against, minlength=m)
-        size = np.bincount(ids, minlength=m)
-        evident = pro + con >= SUPPORT_EVIDENCE * size
-        keep = ~evident | (pro >= self.support_share * (pro + con))
-        keep[0] = False
-        # a segment without evidence whose feet hide behind segments just dropped rises with them (the top
-        # of a counter behind its front)
-        hidden = seen & (observed < feet[:, 2] - tol) & (below > 0) & (below != ids)
-        behind_dropped = hidden & ~keep[below]
-        unsure = ~evident & (np.bincount(ids, weights=behind_dropped, minlength=m)
-                                     > 0.5 * np.bincount(ids, weights=hidden, minlength=m))
-        keep &= ~unsure
-        remap = np.zeros(m, dtype=np.int32)
-        remap[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
-        return remap[labels]
 
     def table_plane(self, points: np.ndarray, plane: np.ndarray) -> np.ndarray:
         """`plane`, or the table standing on it where `plane` is the floor: while over FLOOR_ABOVE_SHARE of
@@ -333,26 +276,6 @@ def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 20
     if plane[3] < 0:
         plane = -plane
     return plane
-
-
-def _level_surface(xyz: np.ndarray, free: np.ndarray, normal: np.ndarray, height: np.ndarray, dist_m: float,
-                   max_tilt_deg: float = 45.0, window: int = 5) -> np.ndarray:
-    """H x W: background pixels at the plane's height (|height| <= dist_m) on a surface level with the plane,
-    the table rather than a wall crossing the plane's height. The surface is the mean of the background
-    points (`free`) in a `window` square, so neither the objects standing on the table nor the noise of
-    single pixels tilt it; its normal (central differences) within max_tilt_deg of the plane's."""
-    m = free.astype(np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.stack([ndimage.uniform_filter(np.where(free, xyz[..., i], 0.0), window) for i in range(3)], -1)
-        mean /= ndimage.uniform_filter(m, window)[..., None]
-    dx = np.full_like(mean, np.nan)
-    dy = np.full_like(mean, np.nan)
-    dx[:, 1:-1] = mean[:, 2:] - mean[:, :-2]
-    dy[1:-1] = mean[2:] - mean[:-2]
-    nrm = np.cross(dx, dy)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.abs(nrm @ normal) / np.linalg.norm(nrm, axis=-1)
-    return free & (np.abs(height) <= dist_m) & (np.nan_to_num(cos) >= np.cos(np.radians(max_tilt_deg)))
 
 
 def _finite_median(values: np.ndarray) -> float:
