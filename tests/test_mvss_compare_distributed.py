@@ -21,7 +21,10 @@ TIMEOUT_S = 300
 ARGS = ["compare", "--curve", "1", "--adapt-scenes", "2", "--heldout-scenes", "1", "--frames", "8", "--render-size", "64", "48",
         "--poses", "gt", "--default-pose", "gt", "--gap", "3", "--gaps", "3,2", "--no-ablation",
         "--ate-poses", "rgbd", "--eval-every", "4", "--max-pairs", "2", "--adapt-option", "pairs_per_step=3",
-        "--adapt-option", "replay_images=3", "--adapt-option", "replay_scenes=1", "--threads", "1", "--no-progress"]
+        "--adapt-option", "replay_images=3", "--adapt-option", "replay_scenes=1", "--threads", "1", "--no-progress",
+        # one pass of the schedule: the weight tolerance below is for its few steps (fit passes under
+        # data-parallel training: tests/test_mvss_distributed.py)
+        "--adapt-option", "fit_passes=1"]
 
 #: rank 1 exits (as if killed) in the second step of the gap-2 row when `die` is set
 WORKER = r"""

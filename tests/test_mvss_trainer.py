@@ -369,3 +369,29 @@ def test_clustering_tuned_on_the_pseudo_labels(scene, pretrained, tmp_path):
     seg = _segmenter(pretrained)
     res = adapt([scene], seg, cfg.replace(tune_clustering=False), out_dir=tmp_path / "kept")
     assert res.clustering is None and seg.clustering.to_dict() == before
+
+
+def test_fit_passes_run_until_the_clusters_agree_with_the_pseudo_labels(scene, pretrained, tmp_path):
+    from adapt.checkpoint import read_checkpoint
+
+    cfg = AdaptConfig(**{**FAST, "pseudo_labels": "oracle"}, steps=2, fit_passes=3, fit_agreement=1.0)  # never agrees
+    seg = _segmenter(pretrained)
+    res = adapt([scene], seg, cfg, out_dir=tmp_path / "fit")
+    assert res.fit_passes == 3 and all((tmp_path / "fit" / f"pass{k}" / "checkpoint.pt").is_file() for k in (2, 3))
+    final = read_checkpoint(tmp_path / "fit" / "checkpoint.pt")
+    assert final["meta"]["fit_passes"] == 3 and len(final["meta"]["fit_agreements"]) == 3
+    assert all(torch.equal(v, seg.network.state_dict()[k]) for k, v in final["state_dict"].items())
+    assert json.loads((tmp_path / "fit" / "summary.json").read_text())["fit_passes"] == 3
+    again = _segmenter(pretrained)                      # a rerun on the finished folder trains no further
+    assert adapt([scene], again, cfg, out_dir=tmp_path / "fit").fit_passes == 3 and _weights_equal(seg, again)
+    # pass 2 is one more run of the schedule from pass 1's weights
+    first = _segmenter(pretrained)
+    adapt([scene], first, cfg.replace(fit_passes=1), out_dir=tmp_path / "first")
+    adapt([scene], first, cfg.replace(fit_passes=1), out_dir=tmp_path / "second")
+    two = _segmenter(pretrained)
+    adapt([scene], two, cfg.replace(fit_passes=2), out_dir=tmp_path / "two")
+    assert _weights_equal(first, two)
+    one = adapt([scene], _segmenter(pretrained), cfg.replace(fit_agreement=0.0), out_dir=tmp_path / "agrees")
+    assert one.fit_passes == 1 and not (tmp_path / "agrees" / "pass2").exists()
+    net = adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="network"), out_dir=tmp_path / "net")
+    assert net.fit_passes == 1                          # labels of the network itself: no further pass

@@ -19,7 +19,7 @@ TEACHERS = ("frozen", "ema", "student")
 PAPER_OVERRIDES = {
     "schedule": "paper", "pairs_per_step": 1, "epochs": 1.0, "steps": None, "warmup_steps": 0,
     "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network", "w_inter": 0.0,
-    "replay_images": 0, "tune_clustering": False, "table_repaint": 0.0,
+    "replay_images": 0, "tune_clustering": False, "fit_passes": 1, "table_repaint": 0.0,
     "dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
 }
 
@@ -80,6 +80,11 @@ class AdaptConfig:
     # --- after training: the adapted network's mean-shift options (kappa, merge distance, valid-depth share;
     # adapt.train_seg.TUNE_GRID) chosen by agreement with the cached pseudo-labels of the video's views
     tune_clustering: bool = True
+    # --- fit: while the tuned clusters agree with the (geometric or oracle) pseudo-labels at less than
+    # fit_agreement Overlap F, the network has not learnt them yet: another pass of the whole schedule
+    # (fresh optimiser, warm-up and decay) from where it stands, at most fit_passes in all
+    fit_passes: int = 3
+    fit_agreement: float = 0.55
     # --- replay against forgetting (adapt.mvss.replay): labelled pretrain-domain images, never the video's
     replay_images: int = 4             # pretrain-domain images trained with their labels in every step (0: off)
     replay_weight: float = 2.0         # weight of their (pretraining) loss against the MVSS losses
@@ -120,6 +125,8 @@ class AdaptConfig:
             bad(f"steps must be >= 1 (or None: from epochs), got {self.steps}")
         if not self.epochs > 0:
             bad(f"epochs must be > 0, got {self.epochs}")
+        if self.fit_passes < 1 or not 0.0 <= self.fit_agreement <= 1.0:
+            bad(f"fit_passes must be >= 1 and fit_agreement in [0, 1], got {self.fit_passes}, {self.fit_agreement}")
         if self.replay_images < 0 or self.replay_weight < 0 or self.replay_scenes < 1:
             bad(f"replay_images ({self.replay_images}) and replay_weight ({self.replay_weight}) must be >= 0, "
                 f"replay_scenes ({self.replay_scenes}) >= 1")

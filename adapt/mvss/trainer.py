@@ -93,6 +93,8 @@ class AdaptResult:
     poses: Optional[PairPoses] = None
     clustering: Optional[dict] = None           # the tuned mean-shift options (tune_clustering), else None
     clustering_agreement: Optional[float] = None  # their mean Overlap F against the pseudo-labels
+    finished: bool = False                      # the whole schedule ran (not stopped by `stop_after`)
+    fit_passes: int = 1                         # passes of the schedule run (`AdaptConfig.fit_passes`)
 
     @property
     def pairs_per_second(self) -> float:
@@ -110,6 +112,7 @@ class AdaptResult:
             "pairs_per_second": self.pairs_per_second, "peak_rss_mb": self.peak_rss_mb,
             "out_dir": str(self.out_dir) if self.out_dir else None,
             "clustering": self.clustering, "clustering_agreement": self.clustering_agreement,
+            "fit_passes": self.fit_passes,
         }
 
     _COUNTERS = ("steps", "pairs", "trained", "skipped_pose", "skipped_no_match", "matched_total",
@@ -481,6 +484,10 @@ def check_resumable(state: dict, config: AdaptConfig, path: Path) -> None:
 
 
 # ------------------------------------------------------------------ the run
+#: sources whose pseudo-labels do not depend on the network: a further fit pass trains on the same labels
+FIT_SOURCES = ("geometric", "oracle")
+
+
 def adapt(
     sequences: Sequence[RGBDSequence],
     segmenter: Segmenter,
@@ -495,6 +502,11 @@ def adapt(
 ) -> AdaptResult:
     """Adapt `segmenter` (its network is trained in place) on `sequences` without labels.
 
+    One pass of the schedule, then, while the tuned clusters agree with the pseudo-labels at less than
+    `config.fit_agreement` (a network that has not learnt them yet, e.g. on a short video of many
+    segments), another pass from where the network stands, up to `config.fit_passes` in all. Pass k > 1
+    runs in out_dir/passK; the last pass's checkpoint is then copied to out_dir/checkpoint.pt.
+
     Args:
         out_dir: where the run log (log.jsonl), config.json, trajectories, cached pseudo-labels,
             checkpoint.pt (every `config.checkpoint_every` steps and at the end; loadable with
@@ -508,6 +520,49 @@ def adapt(
         NothingTrainedError: no pair was trained (every pose invalid, no matched object, no depth).
     """
     config = config or AdaptConfig()
+    out_dir = Path(out_dir) if out_dir is not None else None
+    final = out_dir / CHECKPOINT if out_dir is not None else None
+    done_before, agreements_before = 1, []
+    if final is not None and resume and final.is_file():
+        before = read_checkpoint(final).get("meta") or {}
+        done_before, agreements_before = int(before.get("fit_passes", 1)), list(before.get("fit_agreements", []))
+    args = dict(resume=resume, progress=progress, meta=meta, device=device)
+    res = _adapt_pass(sequences, segmenter, config, out_dir, stop_after=stop_after,
+                      trajectory_dir=trajectory_dir, **args)
+    agreements = agreements_before or [res.clustering_agreement]
+    passes = done_before
+    while (done_before == 1 and res.finished and passes < config.fit_passes and config.pseudo_labels in FIT_SOURCES
+           and res.clustering_agreement is not None and res.clustering_agreement < config.fit_agreement):
+        passes += 1
+        log.info("adapt: the clusters agree with the pseudo-labels at %.3f Overlap F (< %.2f): fit pass %d of at "
+                 "most %d", res.clustering_agreement, config.fit_agreement, passes, config.fit_passes)
+        res = _adapt_pass(sequences, segmenter, config, out_dir / f"pass{passes}" if out_dir is not None else None,
+                          trajectory_dir=trajectory_dir or out_dir, **args)
+        agreements.append(res.clustering_agreement)
+    res.fit_passes = passes
+    if passes > 1 and out_dir is not None and distributed.is_writer():
+        # the last pass's weights and state become the run's checkpoint, marked so that a rerun stops there
+        last = read_checkpoint(out_dir / f"pass{passes}" / CHECKPOINT if passes > done_before else final)
+        save_checkpoint(final, segmenter.network, segmenter.size, segmenter.clustering, training=last.get("training"),
+                        meta={**(last.get("meta") or {}), "fit_passes": passes, "fit_agreements": agreements})
+        atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": res.finished,
+                                                     "fit_agreements": agreements})
+    return res
+
+
+def _adapt_pass(
+    sequences: Sequence[RGBDSequence],
+    segmenter: Segmenter,
+    config: AdaptConfig,
+    out_dir: Optional[Path] = None,
+    resume: bool = True,
+    progress: bool = False,
+    stop_after: Optional[int] = None,
+    meta: Optional[dict] = None,
+    trajectory_dir: Optional[Path] = None,
+    device: Optional[str] = None,
+) -> AdaptResult:
+    """One pass of the schedule (see `adapt`)."""
     plan = PairSchedule(all_pairs([len(s) for s in sequences], config.gap, config.stride,
                                   config.max_pairs_per_sequence),
                         config.schedule, config.pairs_per_step, config.epochs, config.steps, config.seed)
@@ -602,6 +657,7 @@ def adapt(
     res.out_dir = out_dir
     res.trajectories = dict(trainer.poses.trajectories)
     res.poses = trainer.poses
+    res.finished = finished
     if out_dir is not None and writer:
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": finished,
                                                      "steps_scheduled": len(plan)})
