@@ -395,3 +395,9 @@ def test_fit_passes_run_until_the_clusters_agree_with_the_pseudo_labels(scene, p
     assert one.fit_passes == 1 and not (tmp_path / "agrees" / "pass2").exists()
     net = adapt([scene], _segmenter(pretrained), cfg.replace(pseudo_labels="network"), out_dir=tmp_path / "net")
     assert net.fit_passes == 1                          # labels of the network itself: no further pass
+
+
+def test_no_fit_pass_restarts_a_jointly_trained_pose_network(scene, pretrained, tmp_path):
+    cfg = AdaptConfig(**{**FAST, "pose": "sfm", "pseudo_labels": "oracle"}, pose_options={"size": [64, 48]},
+                      steps=2, fit_agreement=1.0)
+    assert adapt([scene], _segmenter(pretrained), cfg, out_dir=tmp_path).fit_passes == 1

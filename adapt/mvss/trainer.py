@@ -532,6 +532,7 @@ def adapt(
     agreements = agreements_before or [res.clustering_agreement]
     passes = done_before
     while (done_before == 1 and res.finished and passes < config.fit_passes and config.pseudo_labels in FIT_SOURCES
+           and config.pose != "sfm"   # its pose network trains jointly: a further pass would start it afresh
            and res.clustering_agreement is not None and res.clustering_agreement < config.fit_agreement):
         passes += 1
         log.info("adapt: the clusters agree with the pseudo-labels at %.3f Overlap F (< %.2f): fit pass %d of at "
