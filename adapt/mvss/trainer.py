@@ -522,14 +522,16 @@ def adapt(
     config = config or AdaptConfig()
     out_dir = Path(out_dir) if out_dir is not None else None
     final = out_dir / CHECKPOINT if out_dir is not None else None
-    done_before, agreements_before = 1, []
+    done_before, agreements_before, walls_before = 1, [], []
     if final is not None and resume and final.is_file():
         before = read_checkpoint(final).get("meta") or {}
         done_before, agreements_before = int(before.get("fit_passes", 1)), list(before.get("fit_agreements", []))
+        walls_before = list(before.get("fit_wall_seconds", []))
     args = dict(resume=resume, progress=progress, meta=meta, device=device)
     res = _adapt_pass(sequences, segmenter, config, out_dir, stop_after=stop_after,
                       trajectory_dir=trajectory_dir, **args)
     agreements = agreements_before or [res.clustering_agreement]
+    walls = walls_before or [res.wall_seconds]
     passes = done_before
     while (done_before == 1 and res.finished and passes < config.fit_passes and config.pseudo_labels in FIT_SOURCES
            and config.pose != "sfm"   # its pose network trains jointly: a further pass would start it afresh
@@ -540,14 +542,16 @@ def adapt(
         res = _adapt_pass(sequences, segmenter, config, out_dir / f"pass{passes}" if out_dir is not None else None,
                           trajectory_dir=trajectory_dir or out_dir, **args)
         agreements.append(res.clustering_agreement)
+        walls.append(res.wall_seconds)
     res.fit_passes = passes
     if passes > 1 and out_dir is not None and distributed.is_writer():
         # the last pass's weights and state become the run's checkpoint, marked so that a rerun stops there
         last = read_checkpoint(out_dir / f"pass{passes}" / CHECKPOINT if passes > done_before else final)
         save_checkpoint(final, segmenter.network, segmenter.size, segmenter.clustering, training=last.get("training"),
-                        meta={**(last.get("meta") or {}), "fit_passes": passes, "fit_agreements": agreements})
+                        meta={**(last.get("meta") or {}), "fit_passes": passes, "fit_agreements": agreements,
+                              "fit_wall_seconds": walls})
         atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": res.finished,
-                                                     "fit_agreements": agreements})
+                                                     "fit_agreements": agreements, "fit_wall_seconds": walls})
     return res
 
 
