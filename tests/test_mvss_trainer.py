@@ -383,6 +383,7 @@ def test_fit_passes_run_until_the_clusters_agree_with_the_pseudo_labels(scene, p
     assert all(torch.equal(v, seg.network.state_dict()[k]) for k, v in final["state_dict"].items())
     summary = json.loads((tmp_path / "fit" / "summary.json").read_text())
     assert summary["fit_passes"] == 3 and len(summary["fit_wall_seconds"]) == 3   # the counters: the last pass's
+    assert summary["steps_scheduled"] == 2 and summary["finished"]
     again = _segmenter(pretrained)                      # a rerun on the finished folder trains no further
     assert adapt([scene], again, cfg, out_dir=tmp_path / "fit").fit_passes == 3 and _weights_equal(seg, again)
     # pass 2 is one more run of the schedule from pass 1's weights

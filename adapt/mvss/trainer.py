@@ -545,13 +545,14 @@ def adapt(
         walls.append(res.wall_seconds)
     res.fit_passes = passes
     if passes > 1 and out_dir is not None and distributed.is_writer():
-        # the last pass's weights and state become the run's checkpoint, marked so that a rerun stops there
-        last = read_checkpoint(out_dir / f"pass{passes}" / CHECKPOINT if passes > done_before else final)
+        # the last pass's checkpoint and summary become the run's, marked so that a rerun stops there
+        last_dir = out_dir / f"pass{passes}" if passes > done_before else out_dir
+        fit = {"fit_passes": passes, "fit_agreements": agreements, "fit_wall_seconds": walls}
+        last = read_checkpoint(last_dir / CHECKPOINT)
         save_checkpoint(final, segmenter.network, segmenter.size, segmenter.clustering, training=last.get("training"),
-                        meta={**(last.get("meta") or {}), "fit_passes": passes, "fit_agreements": agreements,
-                              "fit_wall_seconds": walls})
-        atomic_write_json(out_dir / "summary.json", {**res.as_dict(), "finished": res.finished,
-                                                     "fit_agreements": agreements, "fit_wall_seconds": walls})
+                        meta={**(last.get("meta") or {}), **fit})
+        summary = json.loads((last_dir / "summary.json").read_text(encoding="utf-8"))
+        atomic_write_json(out_dir / "summary.json", {**summary, **fit})
     return res
 
 
