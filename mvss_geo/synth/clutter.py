@@ -13,11 +13,7 @@ cell corner. With them:
 - *lean*: a book or plate standing on its edge tilts about that edge towards a neighbour until it
   would meet it;
 - *stack*: a drop onto an earlier object is kept when a quarter of the underside rests on top
-  faces and its centre lies over them, at most two high (`Placed.level` 2);
-- *flush*: a copy of an earlier object's cross-section, aligned with it so that their faces meet in
-  one plane: a box of the same height and depth slid against an end face (a row of packages), a
-  book or plate of the same footprint laid on top (a pile). In depth the two read as one block;
-  only their appearance tells them apart.
+  faces and its centre lies over them, at most two high (`Placed.level` 2).
 
 In every column an object lies above everything placed before it, so no two objects
 interpenetrate: the underside and top maps are each widened by one cell (minimum / maximum
@@ -78,7 +74,7 @@ class Placed:
     position: np.ndarray       # (3,) world position of the local origin
     yaw: float
     level: int                 # 1: on the table or leaning, 2: on an object or in the tray
-    mode: str                  # "tray", "flat", "packed", "stack", "lean", "touch", "row", "pile", "free"
+    mode: str                  # "tray", "flat", "packed", "stack", "lean", "touch", "free"
     support: tuple[int, ...] = field(default=())   # indices of objects it rests or leans on
 
 
@@ -368,7 +364,7 @@ class _Layout:
         """Place the object at `node` (or at `xy` off the cell grid, entered into the field at its nearest
         node: within the maps' one-cell widening)."""
         index = len(self.placed)
-        stacked = mode in ("stack", "packed", "pile")
+        stacked = mode in ("stack", "packed")
         level = 1 + max(self.placed[o].level for o in support) if stacked else 1
         if xy is None:
             xy = self.field.xy(node)
@@ -580,87 +576,6 @@ class _Layout:
             return True
         return False
 
-    def flush_group(self, room: int, tries: int = 4) -> int:
-        """Objects whose faces continue each other's (module docstring): a book or plate piled on one of its
-        family lying flat (a third of the time, when one lies free), or a box touching what is placed with a
-        second box piled on it or lined up with it (half the time each), and a third lined up with either;
-        at most `room` objects. Returns how many were placed."""
-        piles = [i for i, p in enumerate(self.placed) if p.family in FLAT_FAMILIES and p.mode in ("flat", "touch")]
-        if piles and self.rng.random() < 1 / 3:
-            return int(self._pile(piles[int(self.rng.integers(len(piles)))]))
-        shape = Shape(_grounded(BUILDERS["box"](self.rng)))
-        if not ((self.placed and self.touch("box", shape, tries=tries)) or self.drop_free("box", shape, table_only=True)):
-            return 0
-        first = len(self.placed) - 1
-        placed = 1 + int(self._pile(first) if self.rng.random() < 0.5 else self._extend_row(first))
-        for _ in range(2):
-            if room > placed:
-                placed += int(self._extend_row(first))
-        return placed
-
-    def _extend_row(self, other: int, tries: int = 12) -> bool:
-        """A box of `other`'s height and depth, turned like it, CONTACT_GAP_M from one of its end faces and
-        centred on it (side and top faces in one plane); kept when its meshes stay clear of everything placed."""
-        base = self.placed[other]
-        extent = np.ptp(_vertices(base.parts), axis=0)
-        for _ in range(tries):
-            k = int(self.rng.integers(4))                       # which face: local +x, +y, -x, -y
-            length = float(self.rng.uniform(0.04, 0.16))
-            along, (w, d) = (extent[0], (length, extent[1])) if k % 2 == 0 else (extent[1], (extent[0], length))
-            parts = [(G.create_box(w, d, extent[2]).translate((-w / 2, -d / 2, 0.0)), "body")]
-            shape = Shape(parts)
-            maps = shape.maps(_rot_z(base.yaw))
-            phi = base.yaw + np.pi / 2 * k
-            xy = base.position[:2] + (along / 2 + length / 2 + CONTACT_GAP_M) * np.array([np.cos(phi), np.sin(phi)])
-            node = self.field.node(xy)
-            z = float(base.position[2])
-            if (self._in_area(node) and self.field.fits(maps, node)
-                    and self._clearance(shape, base.yaw, xy, z) >= 0.9 * CONTACT_GAP_M):
-                self._commit("box", parts, maps, base.yaw, node, z, "row", (other,), xy)
-                return True
-        return False
-
-    def _pile(self, other: int) -> bool:
-        """A box, book or plate of `other`'s footprint (its own height) laid GAP_M above its top face, edges
-        in line; kept when its meshes stay clear of everything placed."""
-        base = self.placed[other]
-        extent = np.ptp(_vertices(base.parts), axis=0)
-        if base.family == "box":
-            h = float(self.rng.uniform(0.03, 0.12))
-            mesh = G.create_box(extent[0], extent[1], h).translate((-extent[0] / 2, -extent[1] / 2, 0.0))
-            role = "body"
-        elif base.family == "book":
-            h = float(self.rng.uniform(0.005, 0.04))
-            mesh = G.create_box(extent[0], extent[1], h).translate((-extent[0] / 2, -extent[1] / 2, 0.0))
-            role = "label_x"
-        else:
-            h = float(self.rng.uniform(0.01, 0.02))
-            mesh = G.create_cylinder(radius=extent[0] / 2, height=h, resolution=32, split=1).translate((0, 0, h / 2))
-            role = "label_x"
-        parts = [(mesh, role)]
-        shape = Shape(parts)
-        maps = shape.maps(_rot_z(base.yaw))
-        node = self.field.node(base.position[:2])
-        z = float(base.position[2] + extent[2] + GAP_M)
-        if not self.field.fits(maps, node) or self._clearance(shape, base.yaw, base.position[:2], z) < 0.9 * GAP_M:
-            return False
-        self._commit(base.family, parts, maps, base.yaw, node, z, "pile", (other,), base.position[:2].copy())
-        return True
-
-    def _clearance(self, shape: Shape, yaw: float, xy: np.ndarray, z: float) -> float:
-        """Smallest distance (m) between the object at (xy, z) and everything placed, both sides' samples
-        against the other's triangles."""
-        R = _rot_z(yaw)
-        origin = np.array([xy[0], xy[1], z])
-        own = shape.samples() @ R.T + origin
-        lo_box, hi_box = own.min(axis=0) - 0.01, own.max(axis=0) + 0.01
-        nearby = [self._placed_samples(i) for i, (lo, hi) in enumerate(zip(self._lo, self._hi))
-                  if (lo <= hi_box).all() and (hi >= lo_box).all()]
-        gap = float(self._placed_distance(own).min())
-        if nearby:
-            gap = min(gap, float(shape.distance((np.concatenate(nearby) - origin) @ R).min()))
-        return gap
-
     def _lean_angle(self, shape: Shape, yaw: float, node: tuple[int, int]) -> Optional[float]:
         """Largest tilt (radians) free of the placed objects, refined to 0.5 degrees; None if nothing is met."""
         def free(deg: float) -> bool:
@@ -683,9 +598,8 @@ class _Layout:
 
 def place_clutter(config: SynthConfig, rng: np.random.Generator, lift: float) -> list[Placed]:
     """Draw and place the objects of a clutter scene: a tray with objects packed in it (tray_prob), books and
-    plates lying on the table (flat_objects), groups whose faces meet in one plane (flush_groups: rows of boxes,
-    piles of books or plates), then objects that lean (lean_prob), stack (stack_prob), touch (touch_prob) or
-    stand free; min_objects..max_objects in all (fewer when no place is found)."""
+    plates lying on the table (flat_objects), then objects that lean (lean_prob), stack (stack_prob), touch
+    (touch_prob) or stand free; min_objects..max_objects in all (fewer when no place is found)."""
     lay = _Layout(config, rng, lift)
     n = int(rng.integers(config.min_objects, config.max_objects + 1))
     flats = [f for f in FLAT_FAMILIES if f in config.families]
@@ -710,10 +624,6 @@ def place_clutter(config: SynthConfig, rng: np.random.Generator, lift: float) ->
             shape = Shape(parts)
             if not (lay.placed and rng.random() < config.touch_prob and lay.touch(fam, shape, tries=4)):
                 lay.drop_free(fam, shape, mode="flat", table_only=True)
-    for _ in range(int(round(rng.uniform(*config.flush_groups)))):
-        if n - len(lay.placed) < 2:
-            break
-        lay.flush_group(n - len(lay.placed))
     failures = 0
     while len(lay.placed) < n and failures < 3:
         u = rng.random()

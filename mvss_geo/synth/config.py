@@ -29,7 +29,7 @@ DOMAINS = ("pretrain", "target", "clutter")
 LAYOUTS = ("scatter", "clutter")
 #: knobs of the contact layout; left out of the digest at their defaults, so the digests of configurations
 #: that do not use them do not depend on them
-CLUTTER_KNOBS = ("layout", "tray_prob", "tray_objects", "flat_objects", "stack_prob", "lean_prob", "flush_groups")
+CLUTTER_KNOBS = ("layout", "tray_prob", "tray_objects", "flat_objects", "stack_prob", "lean_prob")
 #: kinds of camera path: a smooth orbit arc (GraspNet-like) or independent random views (TOD-like)
 TRAJECTORIES = ("arc", "random")
 
@@ -56,8 +56,6 @@ class SynthConfig:
     flat_objects: Range = (1.0, 3.0)  # clutter: books and plates lying flat on the table (placed first)
     stack_prob: float = 0.0           # clutter: chance an object is dropped onto an earlier object's top face
     lean_prob: float = 0.0            # clutter: chance an object is a book or plate leaning on an earlier object
-    flush_groups: Range = (0.0, 0.0)  # clutter: groups whose faces meet in one plane (a row of 2-3 boxes, a pile
-                                      # of two books or plates: one block in depth), placed after the flat objects
     # --- appearance
     textures: bool = True             # procedural textures on objects
     texture_prob: float = 0.85        # share of object parts that get a texture (when textures)
@@ -130,7 +128,7 @@ class SynthConfig:
         elif domain == "clutter":
             base = dict(families=CLUTTER_FAMILIES, layout="clutter", min_objects=9, max_objects=14, touch_prob=1.0,
                         clutter_half_extent_m=(0.13, 0.1), tray_prob=0.6, tray_objects=(3.0, 5.0), stack_prob=0.45,
-                        lean_prob=0.15, flush_groups=(3.0, 5.0), flat_objects=(1.0, 3.0))
+                        lean_prob=0.15, flat_objects=(1.0, 3.0))
         elif domain == "pretrain":
             base = dict(
                 families=PRETRAIN_FAMILIES, textures=False, table_texture=False,
