@@ -182,9 +182,7 @@ class GeometricSegmenter:
             holes, n = ndimage.label(ndimage.binary_fill_holes(own) & (labels[box] == 0))
             if n == 0:
                 continue
-            idx = np.arange(1, n + 1)
-            hv = np.where(valid[box], height[box], np.nan)
-            med = np.asarray(ndimage.labeled_comprehension(hv, holes, idx, _finite_median, float, np.nan))
+            med = _label_medians(height[box], np.where(valid[box] & np.isfinite(height[box]), holes, 0), n)
             fill = np.isnan(med) | (med > above_m)
             inside = fill[np.maximum(holes - 1, 0)] & (holes > 0)
             labels[box][inside] = sid
@@ -278,9 +276,21 @@ def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 20
     return plane
 
 
-def _finite_median(values: np.ndarray) -> float:
-    finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if len(finite) else float("nan")
+def _label_medians(values: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+    """Median of `values` over each label 1..n (0: not counted), NaN for a label without values; the
+    values np.median gives (the mean of the two middle ones for an even count)."""
+    keep = labels > 0
+    lab, val = labels[keep], values[keep]
+    order = np.lexsort((val, lab))
+    val = val[order]
+    counts = np.bincount(lab, minlength=n + 1)[1:]
+    start = np.cumsum(counts) - counts
+    out = np.full(n, np.nan, dtype=np.result_type(values.dtype, np.float32))
+    has = counts > 0
+    lo = start[has] + (counts[has] - 1) // 2
+    hi = start[has] + counts[has] // 2
+    out[has] = (val[lo] + val[hi]) / 2
+    return out
 
 
 def _link_geometry(xyz: np.ndarray, ok: np.ndarray, dy: int, dx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -297,32 +307,45 @@ def _link_geometry(xyz: np.ndarray, ok: np.ndarray, dy: int, dx: int) -> tuple[n
       object and the one behind it, about 1 on a surface however oblique.
     """
     h, w, _ = xyz.shape
-    p = np.where(ok[..., None], xyz, np.nan)
-    before = np.full_like(p, np.nan)          # p[i] - p[i - step] (the step that ends at i)
-    across = np.full_like(p, np.nan)          # central difference across the link direction
-    after = np.full_like(p, np.nan)           # p[i + step] - p[i] (the step that starts at i)
-    if dx:
-        before[:, 1:] = p[:, 1:] - p[:, :-1]
-        after[:, :-1] = before[:, 1:]
-        across[1:-1] = p[2:] - p[:-2]
-    else:
-        before[1:] = p[1:] - p[:-1]
-        after[:-1] = before[1:]
-        across[:, 1:-1] = p[:, 2:] - p[:, :-2]
+    # component planes (x, y, z) throughout: the same arithmetic in the same order as on H x W x 3 vectors
+    # (np.cross, np.linalg.norm), without their copies and strided reductions
+    p = [np.where(ok, xyz[..., c], np.nan) for c in range(3)]
+    before = [np.full_like(c, np.nan) for c in p]    # p[i] - p[i - step] (the step that ends at i)
+    across = [np.full_like(c, np.nan) for c in p]    # central difference across the link direction
+    after = [np.full_like(c, np.nan) for c in p]     # p[i + step] - p[i] (the step that starts at i)
+    for c in range(3):
+        if dx:
+            before[c][:, 1:] = p[c][:, 1:] - p[c][:, :-1]
+            after[c][:, :-1] = before[c][:, 1:]
+            across[c][1:-1] = p[c][2:] - p[c][:-2]
+        else:
+            before[c][1:] = p[c][1:] - p[c][:-1]
+            after[c][:-1] = before[c][1:]
+            across[c][:, 1:-1] = p[c][:, 2:] - p[c][:, :-2]
 
-    def camera_facing_normal(step: np.ndarray) -> np.ndarray:
-        n = np.cross(step, across)
-        n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
-        return np.where((np.sum(n * p, axis=-1) > 0)[..., None], -n, n)
+    def norm(v: list[np.ndarray]) -> np.ndarray:
+        return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
-    na = camera_facing_normal(before)[: h - dy, : w - dx]
-    nb = camera_facing_normal(after)[dy:, dx:]
-    link = p[dy:, dx:] - p[: h - dy, : w - dx]
-    length = np.linalg.norm(link, axis=-1)
+    def dot(a: list[np.ndarray], b: list[np.ndarray]) -> np.ndarray:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    def camera_facing_normal(step: list[np.ndarray], rows: slice, cols: slice) -> list[np.ndarray]:
+        a, b = [c[rows, cols] for c in step], [c[rows, cols] for c in across]
+        n = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        length = norm(n) + 1e-12
+        n = [c / length for c in n]
+        flip = dot(n, [c[rows, cols] for c in p]) > 0
+        return [np.where(flip, -c, c) for c in n]
+
+    first, second = (slice(0, h - dy), slice(0, w - dx)), (slice(dy, h), slice(dx, w))
+    na = camera_facing_normal(before, *first)
+    nb = camera_facing_normal(after, *second)
+    link = [c[second] - c[first] for c in p]
+    length = norm(link)
     with np.errstate(invalid="ignore", divide="ignore"):
-        side = np.fmax(np.linalg.norm(before[: h - dy, : w - dx], axis=-1), np.linalg.norm(after[dy:, dx:], axis=-1))
+        side = np.fmax(norm([c[first] for c in before]), norm([c[second] for c in after]))
         jump = length / side
-        off_surface = np.minimum(np.abs(np.sum(na * link, axis=-1)), np.abs(np.sum(nb * link, axis=-1)))
-        concavity = np.sum((na - nb) * link, axis=-1) / length
+        off_surface = np.minimum(np.abs(dot(na, link)), np.abs(dot(nb, link)))
+        concavity = dot([a - b for a, b in zip(na, nb)], link) / length
     return (np.nan_to_num(concavity, nan=0.0), np.nan_to_num(off_surface, nan=0.0),
             np.nan_to_num(jump, nan=0.0, posinf=0.0))

@@ -120,6 +120,58 @@ def test_link_geometry_tells_folds_steps_and_surfaces_apart():
             assert (jump[10:70, 59] > 2.5).all() and (off_surface[10:70, 59] > 0.01).all()
 
 
+def test_link_geometry_equals_the_vector_formulas_bit_for_bit():
+    """The component-plane implementation against the formulas written on H x W x 3 vectors."""
+    from mvss_geo.geometric_segmenter import _link_geometry
+
+    rng = np.random.default_rng(0)
+    xyz = np.stack(np.meshgrid(np.linspace(-0.2, 0.2, 41), np.linspace(-0.15, 0.15, 31)), -1)
+    z = 0.6 + 0.05 * np.sin(9 * xyz[..., 0]) + 0.002 * rng.standard_normal(xyz.shape[:2])
+    xyz = np.concatenate([xyz * z[..., None], z[..., None]], -1).astype(np.float32)
+    ok = rng.random(z.shape) > 0.1
+    for dy, dx in ((0, 1), (1, 0)):
+        h, w, _ = xyz.shape
+        p = np.where(ok[..., None], xyz, np.nan)
+        before, across, after = (np.full_like(p, np.nan) for _ in range(3))
+        if dx:
+            before[:, 1:] = p[:, 1:] - p[:, :-1]
+            after[:, :-1] = before[:, 1:]
+            across[1:-1] = p[2:] - p[:-2]
+        else:
+            before[1:] = p[1:] - p[:-1]
+            after[:-1] = before[1:]
+            across[:, 1:-1] = p[:, 2:] - p[:, :-2]
+
+        def normal(step):
+            n = np.cross(step, across)
+            n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
+            return np.where((np.sum(n * p, axis=-1) > 0)[..., None], -n, n)
+
+        na, nb = normal(before)[: h - dy, : w - dx], normal(after)[dy:, dx:]
+        link = p[dy:, dx:] - p[: h - dy, : w - dx]
+        length = np.linalg.norm(link, axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            side = np.fmax(np.linalg.norm(before[: h - dy, : w - dx], axis=-1), np.linalg.norm(after[dy:, dx:], axis=-1))
+            expected = (np.nan_to_num(np.sum((na - nb) * link, axis=-1) / length, nan=0.0),
+                        np.nan_to_num(np.minimum(np.abs(np.sum(na * link, -1)), np.abs(np.sum(nb * link, -1))), nan=0.0),
+                        np.nan_to_num(length / side, nan=0.0, posinf=0.0))
+        for got, want in zip(_link_geometry(xyz, ok, dy, dx), expected):
+            assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def test_label_medians_are_numpy_medians():
+    from mvss_geo.geometric_segmenter import _label_medians
+
+    rng = np.random.default_rng(1)
+    labels = rng.integers(0, 7, (30, 40))
+    labels[labels == 5] = 0                           # label 5 has no values: NaN
+    values = np.round(rng.normal(0.01, 0.01, labels.shape), 3)   # rounded: ties and even counts
+    got = _label_medians(values, labels, 6)
+    for i in range(1, 7):
+        v = values[labels == i]
+        assert (np.isnan(got[i - 1]) and len(v) == 0) or got[i - 1] == np.median(v)
+
+
 @pytest.mark.parametrize("case", ["empty_table", "no_depth", "single_object"])
 def test_geometric_segmenter_bad_inputs(case):
     boxes = {"empty_table": (), "no_depth": (), "single_object": ((20, 40, 10, 30),)}[case]
