@@ -244,3 +244,30 @@ def test_cli_writes_its_outputs(tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
     assert main(["fuse", str(seq), "--pose", "gt", "--labels", str(bad), "--out", str(tmp_path / "o3")]) == 1
+
+
+def test_cli_reads_a_folder_without_intrinsics_given_them_on_the_command_line(tmp_path, capsys):
+    import shutil
+
+    from adapt.cli import main
+    from mvss_geo.datasets.graspnet_writer import write_dataset
+    from mvss_geo.synth import SynthConfig
+
+    root = tmp_path / "synth"
+    write_dataset(root, SynthConfig.for_domain("target"), scenes=1, frames=4, seed=0, split="adapt", size=(96, 72))
+    cam = root / "scenes" / "scene_0000" / "kinect"
+    folder = tmp_path / "frames"                    # a plain folder: colour and depth, no intrinsics file
+    folder.mkdir()
+    for i in range(4):
+        shutil.copy(cam / "rgb" / f"{i:04d}.png", folder / f"{i:06d}-color.png")
+        shutil.copy(cam / "depth" / f"{i:04d}.png", folder / f"{i:06d}-depth.png")
+    K = np.load(cam / "camK.npy")
+    flag = f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+    out = tmp_path / "fused"
+    assert main(["fuse", str(folder), "--pose", "rgbd", "--out", str(out)]) != 0
+    assert "--intrinsics" in capsys.readouterr().err
+    assert main(["fuse", str(folder), "--pose", "rgbd", "--intrinsics", flag, "--frames", "1:4", "--out", str(out)]) == 0
+    assert len(json.loads((out / "summary.json").read_text())["frames"]) == 3
+    assert main(["fuse", str(folder), "--pose", "rgbd", "--intrinsics", flag, "--frames", "x:4", "--out", str(out)]) != 0
+    assert "--frames 'x:4'" in capsys.readouterr().err
+    assert main(["eval-seg", str(cam), "--method", "geometric", "--intrinsics", flag]) == 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import positive_int
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, INTRINSICS_HELP, positive_int
 
 OUTPUTS = {"json": "file"}
 
@@ -12,6 +12,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("data", help="GraspNet-layout root with splits.json (e.g. written by mvss synth), "
                                 "or one labelled sequence folder")
     p.add_argument("--split", default="heldout", help="adapt, heldout, train or all (ignored for a single sequence)")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--method", choices=("net", "geometric"), default="net")
     p.add_argument("--weights", help="segmentation checkpoint (default: the shipped pretrained one)")
     p.add_argument("--every", type=positive_int, default=1, help="evaluate every N-th frame of each scene")
@@ -28,14 +30,16 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from adapt.cli.segment import make_segmenter
+    from mvss_geo.command_line import reader_options
     from mvss_geo.datasets import open_sequence
     from mvss_geo.seg_eval import TABLE_HEADER, evaluate_segmenter, split_sequences
 
     root = Path(args.data)
+    options = reader_options(args.intrinsics, args.depth_as_stored)
     if (root / "scenes").is_dir():
-        seqs = split_sequences(root, args.split)
+        seqs = split_sequences(root, args.split, **options)
     else:
-        seqs = [open_sequence(root)]
+        seqs = [open_sequence(root, **options)]
     from mvss_geo.command_line import parse_key_values
 
     seg = make_segmenter(args.method, args.weights, args.threads, parse_key_values(args.cluster, "--cluster"),

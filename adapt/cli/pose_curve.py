@@ -5,6 +5,7 @@ import argparse
 from pathlib import Path
 
 from adapt.cli.train_pose import add_pose_model_arguments
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, INTRINSICS_HELP
 
 OUTPUTS = {"out": "file", "save_last": "file"}
 
@@ -14,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     cfg, loss = PoseTrainConfig(), PoseLossConfig()
     p.add_argument("sequence", metavar="SEQUENCE", help="RGB-D sequence with ground truth (folder or synth:SEED[:FRAMES])")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--prefixes", default="25,50,100,200", help="comma-separated numbers of training frames")
     p.add_argument("--out", required=True, help="PNG to write; the numbers go to the same name with .json")
     p.add_argument("--steps", type=int, default=500, help="optimiser steps per prefix (the same for all)")
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from adapt.pose.sequences import open_pose_sequence
     from adapt.pose.train import PoseTrainConfig
     from adapt.cli.train_pose import parse_size
-    from mvss_geo.command_line import parse_frame_range
+    from mvss_geo.command_line import parse_frame_range, reader_options
     from mvss_geo.errors import ConfigError
     from mvss_geo.io_utils import atomic_write_json
 
@@ -56,9 +59,10 @@ def run(args: argparse.Namespace) -> int:
         prefixes = [int(x) for x in args.prefixes.split(",") if x.strip()]
     except ValueError as exc:
         raise ConfigError(f"--prefixes must be comma-separated integers, got {args.prefixes!r}") from exc
-    seq = open_pose_sequence(args.sequence)
+    options = reader_options(args.intrinsics, args.depth_as_stored)
+    seq = open_pose_sequence(args.sequence, **options)
     ev = range(len(seq))[parse_frame_range(args.eval, "--eval")] if args.eval else None
-    train = [open_pose_sequence(s) for s in args.train] if args.train else None
+    train = [open_pose_sequence(s, **options) for s in args.train] if args.train else None
     cfg = PoseTrainConfig(size=parse_size(args.size), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       max_gap=args.max_gap, seed=args.seed, pivot=args.pivot, symmetric=args.symmetric,
                       output_exp=not args.no_exp,

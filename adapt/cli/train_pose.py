@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from mvss_geo.command_line import positive_int
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, INTRINSICS_HELP, positive_int
 
 OUTPUTS = {"out": "file"}
 
@@ -15,6 +15,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE",
                    help="RGB-D sequence folders (any layout open_sequence reads) or synth:SEED[:FRAMES]")
     p.add_argument("--out", required=True, help="checkpoint to write (atomically, also during training)")
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
+    p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--steps", type=int, default=None, help=f"optimiser steps in total (default {cfg.steps})")
     g.add_argument("--epochs", type=float, default=None, help="passes over all training pairs instead of --steps")
@@ -71,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    seqs = open_pose_sequences(args.sequences, args.max_frames)
+    from mvss_geo.command_line import reader_options
+
+    seqs = open_pose_sequences(args.sequences, args.max_frames, **reader_options(args.intrinsics, args.depth_as_stored))
     loss = PoseLossConfig(photometric=args.photometric, lambda_e=args.lambda_e, use_exp=not args.no_exp,
                           auto_mask=args.auto_mask, depth_weight=args.depth_weight)
     cfg = PoseTrainConfig(size=parse_size(args.size), batch_size=args.batch_size, lr=args.lr,

@@ -14,8 +14,10 @@ from mvss_geo.errors import ConfigError
 from mvss_geo.frame import RGBDSequence
 
 
-def open_pose_sequence(spec: str, max_frames: Optional[int] = None, size: tuple[int, int] = (320, 240)) -> RGBDSequence:
-    """One sequence from a folder path or a `synth:SEED[:FRAMES]` spec, cut to `max_frames` frames."""
+def open_pose_sequence(spec: str, max_frames: Optional[int] = None, size: tuple[int, int] = (320, 240),
+                       **reader_options) -> RGBDSequence:
+    """One sequence from a folder path (opened with `reader_options`, e.g. K) or a `synth:SEED[:FRAMES]`
+    spec, cut to `max_frames` frames."""
     if spec.startswith("synth:"):
         from mvss_geo.synth import SynthConfig, render_sequence
 
@@ -34,7 +36,7 @@ def open_pose_sequence(spec: str, max_frames: Optional[int] = None, size: tuple[
     frames = None
     if "@" in spec:
         spec, _, frames = spec.rpartition("@")
-    seq = open_sequence(spec)
+    seq = open_sequence(spec, **reader_options)
     if frames is not None:
         idx = range(len(seq))[parse_frame_range(frames, f"{spec}@")]
         if not len(idx):
@@ -45,5 +47,5 @@ def open_pose_sequence(spec: str, max_frames: Optional[int] = None, size: tuple[
     return seq
 
 
-def open_pose_sequences(specs: Sequence[str], max_frames: Optional[int] = None) -> list[RGBDSequence]:
-    return [open_pose_sequence(s, max_frames) for s in specs]
+def open_pose_sequences(specs: Sequence[str], max_frames: Optional[int] = None, **reader_options) -> list[RGBDSequence]:
+    return [open_pose_sequence(s, max_frames, **reader_options) for s in specs]

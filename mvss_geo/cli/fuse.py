@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mvss_geo.command_line import DEPTH_AS_STORED_HELP
+from mvss_geo.command_line import DEPTH_AS_STORED_HELP, FRAMES_HELP, INTRINSICS_HELP
 
 IGNORE_PNG = 65535  # the ignore label (-1) in the 16-bit label PNGs
 
@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(as `mvss segment` writes in OUT/labels; 16-bit 65535 = ignore)")
     p.add_argument("--layout", default="auto", help="reader layout (auto, graspnet, 7scenes, tum, folder)")
     p.add_argument("--scene", type=int, help="scene id when SEQUENCE is a GraspNet root")
-    p.add_argument("--frames", default=None, help="frame range START:STOP[:STEP]; if omitted: all")
+    p.add_argument("--frames", default=None, help=FRAMES_HELP)
+    p.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY|JSON", help=INTRINSICS_HELP)
     p.add_argument("--depth-as-stored", action="store_true", help=DEPTH_AS_STORED_HELP)
     p.add_argument("--voxel", type=float, default=None, help="voxel edge in metres (FusionConfig.voxel_m)")
     p.add_argument("--min-views", type=int, default=None, help="drop instances paired in fewer frames")
@@ -127,9 +128,8 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     from tqdm import tqdm
 
-    from mvss_geo.command_line import open_sequences, reader_options
-    from mvss_geo.command_line import parse_key_values
-    from mvss_geo.datasets import SubsetSequence, open_sequence
+    from mvss_geo.command_line import parse_key_values, reader_options, select_frames
+    from mvss_geo.datasets import open_sequence
     from mvss_geo.io_utils import atomic_imwrite, atomic_write_json
     from mvss_geo.label_fusion import FusionConfig, fuse_labels, write_instances_ply
     from mvss_geo.seg_eval import overlay_labels, safe_name
@@ -141,13 +141,8 @@ def run(args: argparse.Namespace) -> int:
     if args.min_views is not None:
         opts["min_views"] = args.min_views
     cfg = FusionConfig.from_dict(opts)
-    if args.scene is not None or args.layout != "auto":
-        seq = open_sequence(args.sequence, args.layout, **({} if args.scene is None else {"scene": args.scene}),
-                            **reader_options(None, args.depth_as_stored))
-        if args.frames:
-            seq = SubsetSequence(seq, range(len(seq))[slice(*[int(x) if x else None for x in args.frames.split(":")])])
-    else:
-        seq = open_sequences([args.sequence], args.frames, depth_as_stored=args.depth_as_stored)[0]
+    seq = select_frames(open_sequence(args.sequence, args.layout, **({} if args.scene is None else {"scene": args.scene}),
+                                      **reader_options(args.intrinsics, args.depth_as_stored)), args.frames)
     labels_of = label_source(args.labels, seq)
     out = Path(args.out)
 
