@@ -56,7 +56,7 @@ def main() -> None:
     from adapt.mvss.config import AdaptConfig
 
     # the adaptation's own options unless overridden
-    options = {"join_around_interiors": AdaptConfig().join_open_interiors, **parse_key_values(args.options, "-o")}
+    options = {"join_open_interiors": AdaptConfig().join_open_interiors, **parse_key_values(args.options, "-o")}
     rows = []
     for domain in args.domains.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):

@@ -81,7 +81,7 @@ def main() -> None:
                 pairs = zip((seq[i].labels for i in indices), seg.segment_batch([seq[i] for i in indices]))
             else:
                 views = prepare_views(seq, si, indices, seg.size, seed=0)
-                labels = geometric_segments(views, 0, join_around_interiors=AdaptConfig().join_open_interiors)
+                labels = geometric_segments(views, 0, join_open_interiors=AdaptConfig().join_open_interiors)
                 pairs = ((np.asarray(v.labels), np.maximum(labels[k], 0)) for k, v in views.items())
             for gt, pred in pairs:
                 for name, fixed in repairs(gt, pred).items():

@@ -23,7 +23,7 @@
 4. Drop clusters with fewer than `min_points` points above `plane_dist_m`; a background
    hole enclosed by one cluster is its concave interior when its median height is above
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
-   (the table seen through a torus). With `join_around_interiors` (the adaptation's pseudo-labels),
+   (the table seen through a torus). With `join_open_interiors` (the adaptation's pseudo-labels),
    two segments that enclose such a hole on the table between them are one open container (a mug
    cut at its rim into its near and far walls) and are joined. Number the clusters 1..N by
    decreasing size (large low patches after the others) and upsample (nearest) to the frame's
@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 FLOOR_ABOVE_SHARE = 0.1
 #: ... parallel to the floor within this angle
 TABLE_PARALLEL_DEG = 15.0
-#: `join_around_interiors`: the hole has at least this share of the two segments' pixels (an inside,
+#: `join_open_interiors`: the hole has at least this share of the two segments' pixels (an inside,
 #: not a slit of table where they nearly touch)
 JOIN_MIN_HOLE = 0.1
 #: ... and the two segments with the hole fill this share of their convex hull (one open container, not
@@ -81,7 +81,7 @@ class GeometricSegmenter:
     jump_ratio: float = 2.0       # cut a link this many x longer than the steps before and after it (0: off)
     jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
     off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
-    join_around_interiors: bool = False  # two segments that enclose a background hole together are one (a mug)
+    join_open_interiors: bool = False  # two segments that enclose a background hole together are one (a mug)
     dequantise_radius: int = 2    # quantised depth (a lattice of steps): smoothed over this window radius first (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
@@ -135,8 +135,8 @@ class GeometricSegmenter:
         labels[comp >= 0] = remap[comp[comp >= 0]]
         if grow < self.plane_dist_m:
             self._fill_interiors(labels, height, valid, 0.5 * grow)
-            if self.join_around_interiors:
-                labels = self._join_around_interiors(labels, valid)
+            if self.join_open_interiors:
+                labels = self._join_open_interiors(labels, valid)
             if self.flat_min_points_factor > 0:
                 self._add_flat_objects(labels, comp, counts)
         return labels
@@ -184,7 +184,7 @@ class GeometricSegmenter:
         labels[new] = remap[comp[new]]
 
     @staticmethod
-    def _join_around_interiors(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    def _join_open_interiors(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Labels with two segments joined, the hole filled, where together (with the pixels without depth
         beside them) they enclose a background hole of JOIN_MIN_HOLE to 1 x their pixels and fill JOIN_SOLIDITY
         of their convex hull with it: an open mug whose inner bottom lies at the table's height comes apart at

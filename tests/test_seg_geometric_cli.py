@@ -263,7 +263,7 @@ def test_two_walls_around_an_open_interior_are_joined_two_objects_around_table_a
     ring = (r >= 10) & (r < 15)
     mug = np.where(ring & (yy < 30), 1, np.where(ring & (yy >= 30), 2, 0)).astype(np.int32)  # rim cut in two
     valid = np.ones(mug.shape, bool)
-    joined = GeometricSegmenter._join_around_interiors(mug.copy(), valid)
+    joined = GeometricSegmenter._join_open_interiors(mug.copy(), valid)
     assert joined.max() == 1 and (joined[r < 15] == 1).all()          # one object, the inside filled
     # two L-shaped objects that meet at two corners around a patch of table larger than themselves: not one
     # container's inside
@@ -272,8 +272,8 @@ def test_two_walls_around_an_open_interior_are_joined_two_objects_around_table_a
     ls[10:14, 10:70] = 1
     ls[46:50, 14:70] = 2
     ls[14:46, 66:70] = 2
-    assert np.array_equal(GeometricSegmenter._join_around_interiors(ls.copy(), valid), ls)
+    assert np.array_equal(GeometricSegmenter._join_open_interiors(ls.copy(), valid), ls)
     # the mug's walls with a third segment in the inside: three segments border the hole
     three = mug.copy()
     three[28:32, 38:42] = 3
-    assert np.array_equal(GeometricSegmenter._join_around_interiors(three.copy(), valid), three)
+    assert np.array_equal(GeometricSegmenter._join_open_interiors(three.copy(), valid), three)
