@@ -53,10 +53,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from adapt.mvss.config import AdaptConfig
-
-    # the adaptation's own options unless overridden
-    options = {"join_open_interiors": AdaptConfig().join_open_interiors, **parse_key_values(args.options, "-o")}
+    options = parse_key_values(args.options, "-o")
     rows = []
     for domain in args.domains.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):

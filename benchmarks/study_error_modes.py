@@ -64,7 +64,6 @@ def main() -> None:
 
     from adapt.checkpoint import load_segmenter
     from adapt.mvss.compare import CompareConfig, render_benchmark
-    from adapt.mvss.config import AdaptConfig
     from adapt.mvss.pseudo_labels import geometric_segments
     from adapt.mvss.views import prepare_views
     from mvss_geo.metrics import segmentation_prf
@@ -81,7 +80,7 @@ def main() -> None:
                 pairs = zip((seq[i].labels for i in indices), seg.segment_batch([seq[i] for i in indices]))
             else:
                 views = prepare_views(seq, si, indices, seg.size, seed=0)
-                labels = geometric_segments(views, 0, join_open_interiors=AdaptConfig().join_open_interiors)
+                labels = geometric_segments(views, 0)
                 pairs = ((np.asarray(v.labels), np.maximum(labels[k], 0)) for k, v in views.items())
             for gt, pred in pairs:
                 for name, fixed in repairs(gt, pred).items():

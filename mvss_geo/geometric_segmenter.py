@@ -23,11 +23,8 @@
 4. Drop clusters with fewer than `min_points` points above `plane_dist_m`; a background
    hole enclosed by one cluster is its concave interior when its median height is above
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
-   (the table seen through a torus). With `join_open_interiors` (the adaptation's pseudo-labels),
-   two segments that enclose such a hole on the table between them are one open container (a mug
-   cut at its rim into its near and far walls) and are joined. Number the clusters 1..N by
-   decreasing size (large low patches after the others) and upsample (nearest) to the frame's
-   resolution.
+   (the table seen through a torus). Number the clusters 1..N by decreasing size (large
+   low patches after the others) and upsample (nearest) to the frame's resolution.
 
 Objects that touch along a smooth or convex join (a stack seen from above, two boxes
 side by side with level tops) still merge: the known failure mode of this reference.
@@ -55,12 +52,6 @@ log = logging.getLogger(__name__)
 FLOOR_ABOVE_SHARE = 0.1
 #: ... parallel to the floor within this angle
 TABLE_PARALLEL_DEG = 15.0
-#: `join_open_interiors`: the hole has at least this share of the two segments' pixels (an inside,
-#: not a slit of table where they nearly touch)
-JOIN_MIN_HOLE = 0.1
-#: ... and the two segments with the hole fill this share of their convex hull (one open container, not
-#: two objects that touch around a patch of table)
-JOIN_SOLIDITY = 0.75
 
 
 @dataclass
@@ -81,7 +72,6 @@ class GeometricSegmenter:
     jump_ratio: float = 2.0       # cut a link this many x longer than the steps before and after it (0: off)
     jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
     off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
-    join_open_interiors: bool = False  # two segments that enclose a background hole together are one (a mug)
     dequantise_radius: int = 2    # quantised depth (a lattice of steps): smoothed over this window radius first (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
@@ -135,8 +125,6 @@ class GeometricSegmenter:
         labels[comp >= 0] = remap[comp[comp >= 0]]
         if grow < self.plane_dist_m:
             self._fill_interiors(labels, height, valid, 0.5 * grow)
-            if self.join_open_interiors:
-                labels = self._join_open_interiors(labels, valid)
             if self.flat_min_points_factor > 0:
                 self._add_flat_objects(labels, comp, counts)
         return labels
@@ -182,39 +170,6 @@ class GeometricSegmenter:
         remap[np.array(flat, dtype=np.int64)] = np.arange(1, len(flat) + 1, dtype=np.int32) + labels.max()
         new = free & (remap[np.maximum(comp, 0)] > 0)
         labels[new] = remap[comp[new]]
-
-    @staticmethod
-    def _join_open_interiors(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """Labels with two segments joined, the hole filled, where together (with the pixels without depth
-        beside them) they enclose a background hole of JOIN_MIN_HOLE to 1 x their pixels and fill JOIN_SOLIDITY
-        of their convex hull with it: an open mug whose inner bottom lies at the table's height comes apart at
-        its rim into the near wall and the far wall, with the inside between them. Renumbered 1..N in order."""
-        near = ndimage.binary_dilation(labels > 0, np.ones((5, 5), bool))
-        occupied = (labels > 0) | (~valid & near)          # a table's outline without depth encloses nothing
-        holes, n = ndimage.label(ndimage.binary_fill_holes(occupied) & ~occupied)
-        if n == 0:
-            return labels
-        ring = ndimage.binary_dilation(holes > 0, np.ones((5, 5), bool)) & (labels > 0)
-        # which segments border each hole: the hole a ring pixel is next to, by a nearest-hole lookup
-        _, (iy, ix) = ndimage.distance_transform_edt(holes == 0, return_indices=True)
-        near_hole = holes[iy, ix]
-        pairs = np.unique(np.stack([near_hole[ring], labels[ring]], axis=1), axis=0)
-        parent = np.arange(labels.max() + 1)
-        for h in range(1, n + 1):
-            ids = pairs[pairs[:, 0] == h, 1]
-            hole = holes == h
-            pair = np.isin(labels, ids)
-            if (len(ids) == 2 and JOIN_MIN_HOLE * pair.sum() <= hole.sum() <= pair.sum()
-                    and _solidity(hole | pair) >= JOIN_SOLIDITY):
-                keep, gone = int(parent[ids.min()]), int(parent[ids.max()])
-                parent[parent == gone] = keep
-                labels[holes == h] = keep
-        labels = parent[labels] * (labels > 0)
-        present = np.zeros(len(parent), dtype=bool)
-        present[np.unique(labels[labels > 0])] = True
-        remap = np.zeros(len(parent), dtype=np.int32)
-        remap[present] = np.arange(1, int(present.sum()) + 1, dtype=np.int32)
-        return remap[labels]
 
     @staticmethod
     def _fill_interiors(labels: np.ndarray, height: np.ndarray, valid: np.ndarray, above_m: float) -> None:
@@ -319,15 +274,6 @@ def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 20
     if plane[3] < 0:
         plane = -plane
     return plane
-
-
-def _solidity(mask: np.ndarray) -> float:
-    """Pixels of `mask` over the area of their convex hull (pixel squares' corners), 1 for a convex blob."""
-    from scipy.spatial import ConvexHull
-
-    ys, xs = np.nonzero(mask)
-    corners = np.concatenate([np.stack([xs + dx, ys + dy], 1) for dx in (0, 1) for dy in (0, 1)])
-    return float(len(xs) / ConvexHull(corners).volume)
 
 
 def _label_medians(values: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:

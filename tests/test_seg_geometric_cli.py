@@ -255,25 +255,3 @@ def test_pretrain_renders_the_scenes_of_several_data_seeds(tmp_path, capsys):
     assert main(common + ["--data-seed", "4", "--cache", str(cache), "--out", str(tmp_path / "b.pt")]) == 1
     assert main(common + ["--data-seed", "4", "4", "--out", str(tmp_path / "c.pt")]) == 1
     assert "given twice" in capsys.readouterr().err
-
-
-def test_two_walls_around_an_open_interior_are_joined_two_objects_around_table_are_not():
-    yy, xx = np.mgrid[:60, :80]
-    r = np.hypot(yy - 30, xx - 40)
-    ring = (r >= 10) & (r < 15)
-    mug = np.where(ring & (yy < 30), 1, np.where(ring & (yy >= 30), 2, 0)).astype(np.int32)  # rim cut in two
-    valid = np.ones(mug.shape, bool)
-    joined = GeometricSegmenter._join_open_interiors(mug.copy(), valid)
-    assert joined.max() == 1 and (joined[r < 15] == 1).all()          # one object, the inside filled
-    # two L-shaped objects that meet at two corners around a patch of table larger than themselves: not one
-    # container's inside
-    ls = np.zeros((60, 80), np.int32)
-    ls[10:50, 10:14] = 1
-    ls[10:14, 10:70] = 1
-    ls[46:50, 14:70] = 2
-    ls[14:46, 66:70] = 2
-    assert np.array_equal(GeometricSegmenter._join_open_interiors(ls.copy(), valid), ls)
-    # the mug's walls with a third segment in the inside: three segments border the hole
-    three = mug.copy()
-    three[28:32, 38:42] = 3
-    assert np.array_equal(GeometricSegmenter._join_open_interiors(three.copy(), valid), three)

@@ -58,8 +58,6 @@ class AdaptConfig:
     fusion_options: dict = field(default_factory=dict)  # mvss_geo.label_fusion.FusionConfig options
     background_ignore_above_m: float = 0.02  # > 0: pseudo-label background pixels this high above the view's table
                                        # plane become ignore (objects the teacher missed); paper: 0
-    join_open_interiors: bool = True   # geometric segments: two that enclose a hole of table between them are one
-                                       # open container (a mug cut at its rim into its near and far walls)
     # --- association
     iou_threshold: float = 0.2         # lambda
     iou_direction: str = "both"        # both (paper) | rt (published code) | tr | min

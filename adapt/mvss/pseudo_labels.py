@@ -82,7 +82,7 @@ def compute_labels(config: AdaptConfig, views: dict, network: torch.nn.Module, c
                               f"sequence {missing[0][0]} has none")
         return {k: v.labels for k, v in views.items()}
     if src == "geometric":
-        return geometric_segments(views, config.seed, join_open_interiors=config.join_open_interiors)
+        return geometric_segments(views, config.seed)
     if src == "network":
         lab = network_clusters(views, network, clustering, config.seed)
         return {k: ignore_raised_background(l, views[k].height, config.background_ignore_above_m)
@@ -104,7 +104,7 @@ def fused_labels(config: AdaptConfig, views: dict, network, clustering, poses) -
     if config.fused_segments in ("network", "both"):
         sources.append(network_clusters(views, network, clustering, config.seed))
     if config.fused_segments in ("geometric", "both"):
-        sources.append(geometric_segments(views, config.seed, join_open_interiors=config.join_open_interiors))
+        sources.append(geometric_segments(views, config.seed))
     fcfg = FusionConfig.from_dict(config.fusion_options)
     out: dict[Key, np.ndarray] = {}
     for s in sorted({k[0] for k in views}):
