@@ -16,7 +16,6 @@ import statistics
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +54,8 @@ def main() -> None:
 
     from adapt.mvss.pseudo import geometric_pseudo_labels
     from mvss_geo.geometric_segmenter import GeometricSegmenter
-    from mvss_geo.geometry import backproject
+    from mvss_geo.geometry import depth_to_points
+    from mvss_geo.resize import resize_rgbd
 
     seg = GeometricSegmenter()
     print("| source | frames | segment 640x480 ms | of it plane fit ms | pseudo-labels 160x120 ms |")
@@ -63,16 +63,11 @@ def main() -> None:
     for name, frames in sources(args.frames).items():
         full, plane, small = [], [], []
         for f in frames:
+            depth = np.where(np.isfinite(f.depth_m), f.depth_m, 0).astype(np.float32)
             full.append(timed(lambda: seg.segment(f), args.repeats))
-            depth = np.where(np.isfinite(f.depth_m), f.depth_m, 0).astype(np.float32)[::2, ::2]
-            K = np.array(f.K, dtype=np.float64)
-            K[:2] /= 2
-            points = backproject(depth, K)[depth > 0]
+            points = depth_to_points(depth, f.K, stride=seg.stride)       # what segment() fits its plane to
             plane.append(timed(lambda: seg.fit_plane(points), args.repeats))
-            d160 = cv2.resize(np.nan_to_num(f.depth_m).astype(np.float32), (160, 120), interpolation=cv2.INTER_NEAREST)
-            K160 = np.array(f.K, dtype=np.float64)
-            K160[0] *= 160 / f.width
-            K160[1] *= 120 / f.height
+            _, d160, K160 = resize_rgbd(f.rgb, depth, f.K, (160, 120))    # a view at the network's size
             small.append(timed(lambda: geometric_pseudo_labels(d160, K160, seed=0), args.repeats))
         med = statistics.median
         print(f"| {name} | {len(frames)} | {1000 * med(full):.1f} | {1000 * med(plane):.1f} | {1000 * med(small):.1f} |")
