@@ -25,6 +25,9 @@
    half the hysteresis threshold (a bowl), and stays background when it lies on the table
    (the table seen through a torus). Number the clusters 1..N by decreasing size (large
    low patches after the others) and upsample (nearest) to the frame's resolution.
+5. With `join_parts` (the adaptation's pseudo-labels): two touching clusters that stand on one
+   footprint and reach one top are the parts of one object and are joined (`join_parts`): a cup
+   seen from above comes apart at its rim into its outer wall and the inner wall behind it.
 
 Objects that touch along a smooth or convex join (a stack seen from above, two boxes
 side by side with level tops) still merge: the known failure mode of this reference.
@@ -52,6 +55,14 @@ log = logging.getLogger(__name__)
 FLOOR_ABOVE_SHARE = 0.1
 #: ... parallel to the floor within this angle
 TABLE_PARALLEL_DEG = 15.0
+#: `join_parts`: the two parts together span at most this many x the larger part's footprint diameter
+#: (a cup's outer and inner walls share its rim's circle; two objects side by side span both)
+JOIN_FOOTPRINT_RATIO = 1.2
+#: ... the smaller part's footprint spans at least this share of the larger's (not a small object in a tray)
+JOIN_MIN_PART = 0.5
+#: ... and their tops (95th percentile of the height above the table) agree within this ratio (not a stack,
+#: whose lower object ends where the upper one starts)
+JOIN_TOP_RATIO = 0.9
 
 
 @dataclass
@@ -72,6 +83,7 @@ class GeometricSegmenter:
     jump_ratio: float = 2.0       # cut a link this many x longer than the steps before and after it (0: off)
     jump_min_m: float = 0.006     # ... when it is also at least this long (a step, not sensor noise)
     off_surface_m: float = 0.003  # cut a link that leaves both sides' tangent planes by more than this (0: off)
+    join_parts: bool = False      # join touching clusters with one footprint and one top (step 5)
     dequantise_radius: int = 2    # quantised depth (a lattice of steps): smoothed over this window radius first (0: off)
     method: str = "grid"          # "grid" (connected components on the image) or "dbscan" (Open3D)
     dbscan_eps_m: float = 0.015
@@ -127,6 +139,8 @@ class GeometricSegmenter:
             self._fill_interiors(labels, height, valid, 0.5 * grow)
             if self.flat_min_points_factor > 0:
                 self._add_flat_objects(labels, comp, counts)
+        if self.join_parts:
+            labels = join_parts(labels, xyz, height, valid, plane[:3])
         return labels
 
     def table_plane(self, points: np.ndarray, plane: np.ndarray) -> np.ndarray:
@@ -274,6 +288,81 @@ def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 20
     if plane[3] < 0:
         plane = -plane
     return plane
+
+
+def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: np.ndarray,
+               normal: np.ndarray) -> np.ndarray:
+    """Labels with the parts of one object joined: two clusters that touch in the image (8-neighbours),
+    whose footprints on the table (their valid points projected along the plane's `normal`) together span
+    at most JOIN_FOOTPRINT_RATIO x the larger one's diameter, the smaller spanning at least JOIN_MIN_PART of
+    it, and whose tops (95th percentile of `height`) agree within JOIN_TOP_RATIO. The joined cluster takes
+    the lower of the two numbers; the rest keep their order, renumbered 1..N."""
+    ids = np.unique(labels[labels > 0])
+    if len(ids) < 2:
+        return labels
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    footprint = np.stack([xyz @ u, xyz @ np.cross(normal, u)], axis=-1)
+    hulls, diameters, tops = {}, {}, {}
+    for j in ids:
+        m = (labels == j) & valid
+        if m.sum() >= 3:
+            hulls[j] = _hull_points(footprint[m])
+            diameters[j] = _diameter(hulls[j])
+            tops[j] = float(np.percentile(height[m], 95))
+    parent = np.arange(int(labels.max()) + 1)
+    for a, b in _touching_pairs(labels):
+        if a not in hulls or b not in hulls or min(tops[a], tops[b]) <= 0:
+            continue
+        small, large = sorted((diameters[a], diameters[b]))
+        union = _diameter(_hull_points(np.concatenate([hulls[a], hulls[b]])))
+        if (union <= JOIN_FOOTPRINT_RATIO * large and small >= JOIN_MIN_PART * large
+                and min(tops[a], tops[b]) >= JOIN_TOP_RATIO * max(tops[a], tops[b])):
+            ra, rb = _root(parent, a), _root(parent, b)
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([_root(parent, i) for i in range(len(parent))])
+    if np.array_equal(roots, np.arange(len(parent))):
+        return labels
+    kept = np.unique(roots[ids])
+    remap = np.zeros(len(parent), dtype=labels.dtype)
+    remap[kept] = np.arange(1, len(kept) + 1)
+    return np.where(labels > 0, remap[roots[np.maximum(labels, 0)]], labels)
+
+
+def _touching_pairs(labels: np.ndarray) -> list[tuple[int, int]]:
+    """(a, b), a < b, of the clusters (> 0) that are 8-neighbours somewhere in the image."""
+    h, w = labels.shape
+    found = []
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = labels[: h - dy, max(0, -dx): w - max(0, dx)]
+        b = labels[dy:, max(0, dx): w + min(0, dx)]
+        touch = (a > 0) & (b > 0) & (a != b)
+        found.append(np.stack([np.minimum(a[touch], b[touch]), np.maximum(a[touch], b[touch])], axis=1))
+    pairs = np.unique(np.concatenate(found), axis=0)
+    return [(int(a), int(b)) for a, b in pairs]
+
+
+def _hull_points(points: np.ndarray) -> np.ndarray:
+    """The vertices of the 2D convex hull of `points` (all of them when degenerate)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(points) < 3:
+        return points
+    try:
+        return points[ConvexHull(points).vertices]
+    except QhullError:
+        return points
+
+
+def _diameter(points: np.ndarray) -> float:
+    """Largest distance between two of `points` (hull vertices: a few dozen)."""
+    return float(np.sqrt(((points[:, None] - points[None]) ** 2).sum(-1).max())) if len(points) else 0.0
+
+
+def _root(parent: np.ndarray, i: int) -> int:
+    while parent[i] != i:
+        i = parent[i]
+    return int(i)
 
 
 def _label_medians(values: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from mvss_geo.frame import RGBDFrame
-from mvss_geo.geometric_segmenter import GeometricSegmenter
+from mvss_geo.geometric_segmenter import GeometricSegmenter, join_parts
 from mvss_geo.geometry import backproject
 from mvss_geo.metrics import segmentation_prf
 from seg_helpers import box_scene
@@ -95,6 +95,63 @@ def test_geometric_segmenter_cuts_a_depth_step_between_touching_boxes():
     assert (lab[27:53, 22:58] == left).mean() > 0.95 and (lab[27:53, 62:98] == right).mean() > 0.95
     merged = GeometricSegmenter(stride=1, min_points=10, **NO_CUTS).segment(frame)
     assert merged[40, 40] == merged[40, 80] > 0
+
+
+def _parts_scene(parts: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Labels, points and heights of clusters given as 3D points in table coordinates (z up), each in a
+    column band of a 10-row image, neighbouring bands touching: (label, N x 3 points) per part."""
+    rng = np.random.default_rng(0)
+    width = sum(len(p) // 10 for _, p in parts)
+    labels = np.zeros((10, width), dtype=np.int32)
+    xyz = np.zeros((10, width, 3))
+    col = 0
+    for lab, pts in parts:
+        n = len(pts) // 10
+        labels[:, col:col + n] = lab
+        xyz[:, col:col + n] = pts[rng.permutation(len(pts))[:10 * n]].reshape(10, n, 3)
+        col += n
+    return labels, xyz, xyz[..., 2]
+
+
+def _wall(angles: tuple[float, float], radius: float, top: float, centre=(0.0, 0.0), bottom: float = 0.0):
+    """200 points of a vertical cylinder wall over the angle range (degrees), heights bottom..top."""
+    a = np.radians(np.linspace(*angles, 200))
+    z = np.linspace(bottom, top, 200)[np.random.default_rng(1).permutation(200)]
+    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), z], axis=1)
+
+
+def _disc(radius: float, top: float, centre=(0.0, 0.0), bottom: float = 0.0):
+    """200 points of a solid cylinder (its top face and side)."""
+    rng = np.random.default_rng(2)
+    r, a = radius * np.sqrt(rng.uniform(0, 1, 200)), rng.uniform(0, 2 * np.pi, 200)
+    return np.stack([centre[0] + r * np.cos(a), centre[1] + r * np.sin(a), rng.uniform(bottom, top, 200)], axis=1)
+
+
+def test_join_parts_joins_a_cups_two_walls_and_nothing_else():
+    up = np.array([0.0, 0.0, 1.0])
+    valid = np.ones((10, 40), dtype=bool)
+    # a cup seen from above at an angle: its outer near wall and its inner far wall, one rim circle, one top
+    cup = _parts_scene([(1, _wall((180, 360), 0.04, 0.09)), (2, _wall((0, 180), 0.037, 0.09))])
+    assert np.unique(join_parts(*cup, valid, up)).tolist() == [1]
+    # two cups side by side: together they span twice either one
+    pair = _parts_scene([(1, _disc(0.04, 0.09)), (2, _disc(0.04, 0.09, centre=(0.08, 0.0)))])
+    assert np.unique(join_parts(*pair, valid, up)).tolist() == [1, 2]
+    # a can on a box of the same footprint: the lower one ends where the upper one starts
+    stack = _parts_scene([(1, _disc(0.04, 0.1)), (2, _disc(0.04, 0.16, bottom=0.1))])
+    assert np.unique(join_parts(*stack, valid, up)).tolist() == [1, 2]
+    # a small box in a tray as high as the tray's wall
+    tray = _parts_scene([(1, _wall((0, 360), 0.15, 0.06)), (2, _disc(0.03, 0.06, centre=(0.05, 0.0)))])
+    assert np.unique(join_parts(*tray, valid, up)).tolist() == [1, 2]
+    # the cup's walls apart in the image (a background column between them): not touching, not joined
+    labels, xyz, height = cup
+    apart = labels.copy()
+    apart[:, 19:21] = 0
+    assert np.unique(join_parts(apart, xyz, height, valid, up)).tolist() == [0, 1, 2]
+    # a third cluster keeps its place in the order: 1 and 2 joined as 1, 3 renumbered 2
+    three = _parts_scene([(1, _wall((180, 360), 0.04, 0.09)), (2, _wall((0, 180), 0.037, 0.09)),
+                          (3, _disc(0.04, 0.09, centre=(0.3, 0.0)))])
+    out = join_parts(*three, np.ones((10, 60), dtype=bool), up)
+    assert out[0, 0] == out[0, 25] == 1 and out[0, 50] == 2
 
 
 def test_link_geometry_tells_folds_steps_and_surfaces_apart():

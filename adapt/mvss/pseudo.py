@@ -21,10 +21,12 @@ def geometric_pseudo_labels(depth_m: np.ndarray, K: np.ndarray, seed: int = 0,
     """H x W pseudo-labels of one view at the depth image's own resolution: 0 background, 1..N objects,
     -1 (ignored) where there is no depth and no segment encloses the pixel: without depth, geometry says
     nothing (depth drops out most at object edges, and a pixel taught as background there shrinks the
-    network's objects). segmenter_options: other `GeometricSegmenter` options (default: its defaults)."""
+    network's objects). The segmenter joins the parts of one object (`GeometricSegmenter.join_parts`: a cup
+    cut at its rim into its outer and inner wall), which the reference segmenter leaves apart.
+    segmenter_options: other `GeometricSegmenter` options (default: its defaults, `join_parts` on)."""
     h, w = depth_m.shape
     min_points = max(5, int(round(min_points_at_320x240 * h * w / (320 * 240))))
-    seg = GeometricSegmenter(stride=1, min_points=min_points, seed=seed, **segmenter_options)
+    seg = GeometricSegmenter(stride=1, min_points=min_points, seed=seed, **{"join_parts": True, **segmenter_options})
     depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
     # the seeded numpy RANSAC below (Open3D's is not repeatable across calls): the same labels for a seed,
     # so a resumed adaptation repeats the uninterrupted one
