@@ -6,8 +6,8 @@ adaptation's geometric pseudo-labels at the network's 160x120.
 Frames: rendered synthetic target and clutter scenes (seed 0, 640x480) and the first frames of the real
 sequences in ../shared/data where present. Prints, per source, the median wall time of
 `GeometricSegmenter.segment` (its table plane by Open3D's RANSAC, stride 2) and of
-`adapt.mvss.pseudo.geometric_pseudo_labels` (seeded numpy RANSAC, stride 1 at 160x120), and the share
-of the first spent in the plane fit.
+`adapt.mvss.pseudo.geometric_pseudo_labels` (seeded numpy RANSAC, stride 1 at 160x120) with and without
+its joining of an object's parts (`join_parts`), and the share of the first spent in the plane fit.
 """
 from __future__ import annotations
 
@@ -58,10 +58,10 @@ def main() -> None:
     from mvss_geo.resize import resize_rgbd
 
     seg = GeometricSegmenter()
-    print("| source | frames | segment 640x480 ms | of it plane fit ms | pseudo-labels 160x120 ms |")
-    print("|---|---|---|---|---|")
+    print("| source | frames | segment 640x480 ms | of it plane fit ms | pseudo-labels 160x120 ms | of it joining parts ms |")
+    print("|---|---|---|---|---|---|")
     for name, frames in sources(args.frames).items():
-        full, plane, small = [], [], []
+        full, plane, small, unjoined = [], [], [], []
         for f in frames:
             depth = np.where(np.isfinite(f.depth_m), f.depth_m, 0).astype(np.float32)
             full.append(timed(lambda: seg.segment(f), args.repeats))
@@ -69,8 +69,10 @@ def main() -> None:
             plane.append(timed(lambda: seg.fit_plane(points), args.repeats))
             _, d160, K160 = resize_rgbd(f.rgb, depth, f.K, (160, 120))    # a view at the network's size
             small.append(timed(lambda: geometric_pseudo_labels(d160, K160, seed=0), args.repeats))
+            unjoined.append(timed(lambda: geometric_pseudo_labels(d160, K160, seed=0, join_parts=False), args.repeats))
         med = statistics.median
-        print(f"| {name} | {len(frames)} | {1000 * med(full):.1f} | {1000 * med(plane):.1f} | {1000 * med(small):.1f} |")
+        print(f"| {name} | {len(frames)} | {1000 * med(full):.1f} | {1000 * med(plane):.1f} | {1000 * med(small):.1f} | "
+              f"{1000 * (med(small) - med(unjoined)):.1f} |")
 
 
 if __name__ == "__main__":

@@ -303,21 +303,27 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
     footprint = np.stack([xyz @ u, xyz @ np.cross(normal, u)], axis=-1)
-    hulls, diameters, tops = {}, {}, {}
-    for j in ids:
-        m = (labels == j) & valid
-        if m.sum() >= 3:
-            hulls[j] = _hull_points(footprint[m])
-            diameters[j] = _diameter(hulls[j])
-            tops[j] = float(np.percentile(height[m], 95))
+    parts: dict[int, Optional[tuple]] = {}
+
+    def part(j: int) -> Optional[tuple]:
+        """(footprint hull, its diameter, top) of cluster j, None with fewer than 3 valid points."""
+        if j not in parts:
+            m = (labels == j) & valid
+            parts[j] = None
+            if m.sum() >= 3:
+                hull = _hull_points(footprint[m])
+                parts[j] = (hull, _diameter(hull), float(np.percentile(height[m], 95)))
+        return parts[j]
+
     parent = np.arange(int(labels.max()) + 1)
     for a, b in _touching_pairs(labels):
-        if a not in hulls or b not in hulls or min(tops[a], tops[b]) <= 0:
+        pa, pb = part(a), part(b)
+        if pa is None or pb is None or min(pa[2], pb[2]) < JOIN_TOP_RATIO * max(pa[2], pb[2]) or min(pa[2], pb[2]) <= 0:
             continue
-        small, large = sorted((diameters[a], diameters[b]))
-        union = _diameter(_hull_points(np.concatenate([hulls[a], hulls[b]])))
-        if (union <= JOIN_FOOTPRINT_RATIO * large and small >= JOIN_MIN_PART * large
-                and min(tops[a], tops[b]) >= JOIN_TOP_RATIO * max(tops[a], tops[b])):
+        small, large = sorted((pa[1], pb[1]))
+        if small < JOIN_MIN_PART * large:
+            continue
+        if _diameter(_hull_points(np.concatenate([pa[0], pb[0]]))) <= JOIN_FOOTPRINT_RATIO * large:
             ra, rb = _root(parent, a), _root(parent, b)
             parent[max(ra, rb)] = min(ra, rb)
     roots = np.array([_root(parent, i) for i in range(len(parent))])
