@@ -295,8 +295,8 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     """Labels with the parts of one object joined: two clusters that touch in the image (8-neighbours),
     whose footprints on the table (their valid points projected along the plane's `normal`) together span
     at most JOIN_FOOTPRINT_RATIO x the larger one's diameter, the smaller spanning at least JOIN_MIN_PART of
-    it, and whose tops (95th percentile of `height`) agree within JOIN_TOP_RATIO. The joined cluster takes
-    the lower of the two numbers; the rest keep their order, renumbered 1..N."""
+    it, and whose tops (95th percentile of `height`) agree within JOIN_TOP_RATIO. All are then
+    renumbered 1..N by decreasing size (ties: the lower number first)."""
     ids = np.unique(labels[labels > 0])
     if len(ids) < 2:
         return labels
@@ -306,11 +306,11 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     parts: dict[int, Optional[tuple]] = {}
 
     def part(j: int) -> Optional[tuple]:
-        """(footprint hull, its diameter, top) of cluster j, None with fewer than 3 valid points."""
+        """(footprint hull, its diameter, top) of cluster j, None with fewer than 5 valid points."""
         if j not in parts:
             m = (labels == j) & valid
             parts[j] = None
-            if m.sum() >= 3:
+            if m.sum() >= 5:
                 hull = _hull_points(footprint[m])
                 parts[j] = (hull, _diameter(hull), float(np.percentile(height[m], 95)))
         return parts[j]
@@ -318,21 +318,19 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     parent = np.arange(int(labels.max()) + 1)
     for a, b in _touching_pairs(labels):
         pa, pb = part(a), part(b)
-        if pa is None or pb is None or min(pa[2], pb[2]) < JOIN_TOP_RATIO * max(pa[2], pb[2]) or min(pa[2], pb[2]) <= 0:
+        if pa is None or pb is None or not JOIN_TOP_RATIO <= pa[2] / max(pb[2], 1e-6) <= 1 / JOIN_TOP_RATIO:
             continue
         small, large = sorted((pa[1], pb[1]))
         if small < JOIN_MIN_PART * large:
             continue
         if _diameter(_hull_points(np.concatenate([pa[0], pb[0]]))) <= JOIN_FOOTPRINT_RATIO * large:
-            ra, rb = _root(parent, a), _root(parent, b)
-            parent[max(ra, rb)] = min(ra, rb)
+            parent[_root(parent, b)] = _root(parent, a)
     roots = np.array([_root(parent, i) for i in range(len(parent))])
-    if np.array_equal(roots, np.arange(len(parent))):
-        return labels
-    kept = np.unique(roots[ids])
+    joined = np.where(labels > 0, roots[np.maximum(labels, 0)], labels)
+    kept, sizes = np.unique(joined[joined > 0], return_counts=True)
     remap = np.zeros(len(parent), dtype=labels.dtype)
-    remap[kept] = np.arange(1, len(kept) + 1)
-    return np.where(labels > 0, remap[roots[np.maximum(labels, 0)]], labels)
+    remap[kept[np.argsort(-sizes, kind="stable")]] = np.arange(1, len(kept) + 1)
+    return np.where(joined > 0, remap[np.maximum(joined, 0)], joined)
 
 
 def _touching_pairs(labels: np.ndarray) -> list[tuple[int, int]]:

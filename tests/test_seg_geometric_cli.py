@@ -147,11 +147,11 @@ def test_join_parts_joins_a_cups_two_walls_and_nothing_else():
     apart = labels.copy()
     apart[:, 19:21] = 0
     assert np.unique(join_parts(apart, xyz, height, valid, up)).tolist() == [0, 1, 2]
-    # a third cluster keeps its place in the order: 1 and 2 joined as 1, 3 renumbered 2
-    three = _parts_scene([(1, _wall((180, 360), 0.04, 0.09)), (2, _wall((0, 180), 0.037, 0.09)),
-                          (3, _disc(0.04, 0.09, centre=(0.3, 0.0)))])
+    # renumbered by size: the joined cup (40 columns) first, the other cluster (20 columns) second
+    three = _parts_scene([(1, _disc(0.04, 0.09, centre=(0.3, 0.0))), (2, _wall((180, 360), 0.04, 0.09)),
+                          (3, _wall((0, 180), 0.037, 0.09))])
     out = join_parts(*three, np.ones((10, 60), dtype=bool), up)
-    assert out[0, 0] == out[0, 25] == 1 and out[0, 50] == 2
+    assert out[0, 25] == out[0, 45] == 1 and out[0, 5] == 2
 
 
 def test_link_geometry_tells_folds_steps_and_surfaces_apart():
