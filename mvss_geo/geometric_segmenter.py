@@ -315,7 +315,7 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
                 parts[j] = (hull, _diameter(hull), float(np.percentile(height[m], 95)))
         return parts[j]
 
-    parent = np.arange(int(labels.max()) + 1)
+    joins = []
     for a, b in _touching_pairs(labels):
         pa, pb = part(a), part(b)
         if pa is None or pb is None or not JOIN_TOP_RATIO <= pa[2] / max(pb[2], 1e-6) <= 1 / JOIN_TOP_RATIO:
@@ -324,13 +324,15 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
         if small < JOIN_MIN_PART * large:
             continue
         if _diameter(_hull_points(np.concatenate([pa[0], pb[0]]))) <= JOIN_FOOTPRINT_RATIO * large:
-            parent[_root(parent, b)] = _root(parent, a)
-    roots = np.array([_root(parent, i) for i in range(len(parent))])
-    joined = np.where(labels > 0, roots[np.maximum(labels, 0)], labels)
-    kept, sizes = np.unique(joined[joined > 0], return_counts=True)
-    remap = np.zeros(len(parent), dtype=labels.dtype)
+            joins.append((a, b))
+    n = int(labels.max()) + 1
+    rows, cols = np.array(joins, dtype=np.int64).reshape(-1, 2).T
+    _, group = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
+    joined = np.where(labels > 0, group[np.maximum(labels, 0)], -1)
+    kept, sizes = np.unique(joined[joined >= 0], return_counts=True)
+    remap = np.zeros(n, dtype=labels.dtype)
     remap[kept[np.argsort(-sizes, kind="stable")]] = np.arange(1, len(kept) + 1)
-    return np.where(joined > 0, remap[np.maximum(joined, 0)], joined)
+    return np.where(labels > 0, remap[np.maximum(joined, 0)], labels)
 
 
 def _touching_pairs(labels: np.ndarray) -> list[tuple[int, int]]:
@@ -361,12 +363,6 @@ def _hull_points(points: np.ndarray) -> np.ndarray:
 def _diameter(points: np.ndarray) -> float:
     """Largest distance between two of `points` (hull vertices: a few dozen)."""
     return float(np.sqrt(((points[:, None] - points[None]) ** 2).sum(-1).max())) if len(points) else 0.0
-
-
-def _root(parent: np.ndarray, i: int) -> int:
-    while parent[i] != i:
-        i = parent[i]
-    return int(i)
 
 
 def _label_medians(values: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
