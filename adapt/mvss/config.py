@@ -21,7 +21,6 @@ PAPER_OVERRIDES = {
     "lr": 1e-5, "lr_final_fraction": 1.0, "teacher": "student", "pseudo_labels": "network", "w_inter": 0.0,
     "replay_images": 0, "tune_clustering": False, "fit_passes": 1, "table_repaint": 0.0,
     "dense_background_anchors": False, "w_intra_background": 0.0, "background_ignore_above_m": 0.0,
-    "colour_augment": 0.0,
 }
 
 
@@ -92,8 +91,6 @@ class AdaptConfig:
     replay_scenes: int = 16            # pretrain scenes rendered for the replay pool (x 4 views)
     table_repaint: float = 1.0         # share of the replayed images whose table is repainted with a random texture
                                        # (adapt.mvss.repaint)
-    # --- colour of the video's views redrawn in every step (adapt.mvss.augment; 0: off)
-    colour_augment: float = 0.0
     # --- optimiser: Adam, linear warm-up then cosine decay to lr * lr_final_fraction
     lr: float = 1e-3
     warmup_steps: int = 10
@@ -135,8 +132,6 @@ class AdaptConfig:
                 f"replay_scenes ({self.replay_scenes}) >= 1")
         if not 0.0 <= self.table_repaint <= 1.0:
             bad(f"table_repaint must be in [0, 1], got {self.table_repaint}")
-        if self.colour_augment < 0:
-            bad(f"colour_augment must be >= 0, got {self.colour_augment}")
         if self.fusion_rounds < 1:
             bad(f"fusion_rounds must be >= 1, got {self.fusion_rounds}")
         if self.w_intra_background < 0 or self.background_ignore_above_m < 0:

@@ -42,7 +42,6 @@ from adapt.checkpoint import read_checkpoint, save_checkpoint
 from adapt.clustering import mean_shift_cluster
 from adapt.losses import inter_cluster_loss, intra_cluster_loss
 from adapt.mvss import distributed
-from adapt.mvss.augment import augment_views
 from adapt.mvss.config import AdaptConfig
 from adapt.mvss.losses import dense_loss, mvss_loss
 from adapt.mvss.pairs import FramePair, PairSchedule, all_pairs
@@ -270,8 +269,7 @@ class MVSSTrainer:
             keys = sorted({(p.sequence, i) for p, _, _ in valid_pairs for i in (p.r, p.t)})
             slot = {k: j for j, k in enumerate(keys)}
             with timer("forward"):
-                rgb = augment_views(torch.stack([self.views[k].rgb for k in keys]), keys, cfg.seed,
-                                    self.step_index, cfg.colour_augment)
+                rgb = torch.stack([self.views[k].rgb for k in keys])
                 xyz = torch.stack([self.views[k].xyz for k in keys])
                 self.network.train()
                 if pl.is_cached(cfg):   # losses at the network's last internal resolution (labels subsampled)
