@@ -63,10 +63,6 @@ JOIN_MIN_PART = 0.5
 #: ... and their tops (95th percentile of the height above the table) agree within this ratio (not a stack,
 #: whose lower object ends where the upper one starts)
 JOIN_TOP_RATIO = 0.9
-#: ... and they touch in the image, or their footprints come this close (m): an open mug seen from above is cut
-#: into its near and its far wall by its inner bottom, which lies at the table's height, and the rim between
-#: them often has no depth
-JOIN_GAP_M = 0.03
 
 
 @dataclass
@@ -296,9 +292,9 @@ def ransac_plane(points: np.ndarray, dist_m: float = 0.012, iterations: int = 20
 
 def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: np.ndarray,
                normal: np.ndarray) -> np.ndarray:
-    """Labels with the parts of one object joined: two clusters that touch in the image (8-neighbours) or
-    whose footprints on the table (their valid points projected along the plane's `normal`) come within
-    JOIN_GAP_M, whose footprints together span at most JOIN_FOOTPRINT_RATIO x the larger one's diameter, the smaller spanning at least JOIN_MIN_PART of
+    """Labels with the parts of one object joined: two clusters that touch in the image (8-neighbours),
+    whose footprints on the table (their valid points projected along the plane's `normal`) together span
+    at most JOIN_FOOTPRINT_RATIO x the larger one's diameter, the smaller spanning at least JOIN_MIN_PART of
     it, and whose tops (95th percentile of `height`) agree within JOIN_TOP_RATIO. All are then
     renumbered 1..N by decreasing size (ties: the lower number first)."""
     ids = np.unique(labels[labels > 0])
@@ -310,18 +306,17 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     parts: dict[int, Optional[tuple]] = {}
 
     def part(j: int) -> Optional[tuple]:
-        """(footprint hull, its diameter, top, footprint points) of cluster j, None with fewer than 5 valid
-        points."""
+        """(footprint hull, its diameter, top) of cluster j, None with fewer than 5 valid points."""
         if j not in parts:
             m = (labels == j) & valid
             parts[j] = None
             if m.sum() >= 5:
                 hull = _hull_points(footprint[m])
-                parts[j] = (hull, _diameter(hull), float(np.percentile(height[m], 95)), footprint[m])
+                parts[j] = (hull, _diameter(hull), float(np.percentile(height[m], 95)))
         return parts[j]
 
     joins = []
-    for a, b in _touching_pairs(labels) + _close_pairs(ids, part):
+    for a, b in _touching_pairs(labels):
         pa, pb = part(a), part(b)
         if pa is None or pb is None or not JOIN_TOP_RATIO <= pa[2] / max(pb[2], 1e-6) <= 1 / JOIN_TOP_RATIO:
             continue
@@ -338,25 +333,6 @@ def join_parts(labels: np.ndarray, xyz: np.ndarray, height: np.ndarray, valid: n
     remap = np.zeros(n, dtype=labels.dtype)
     remap[kept[np.argsort(-sizes, kind="stable")]] = np.arange(1, len(kept) + 1)
     return np.where(labels > 0, remap[np.maximum(joined, 0)], labels)
-
-
-def _close_pairs(ids: np.ndarray, part) -> list[tuple[int, int]]:
-    """(a, b), a < b, of the clusters whose footprint points (`part(j)[3]`) come within JOIN_GAP_M."""
-    from scipy.spatial import cKDTree
-
-    found = []
-    kept = [(int(j), p) for j in ids if (p := part(int(j))) is not None]
-    boxes = [(p[0].min(axis=0) - JOIN_GAP_M, p[0].max(axis=0) + JOIN_GAP_M) for _, p in kept]
-    for k, (a, pa) in enumerate(kept):
-        tree = None
-        for (b, pb), (lo, hi) in zip(kept[k + 1:], boxes[k + 1:]):
-            if (pa[0].max(axis=0) < lo).any() or (pa[0].min(axis=0) > hi).any():
-                continue
-            if tree is None:
-                tree = cKDTree(pa[3])
-            if np.isfinite(tree.query(pb[3], distance_upper_bound=JOIN_GAP_M)[0]).any():
-                found.append((a, b))
-    return found
 
 
 def _touching_pairs(labels: np.ndarray) -> list[tuple[int, int]]:

@@ -120,13 +120,6 @@ def _wall(angles: tuple[float, float], radius: float, top: float, centre=(0.0, 0
     return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), z], axis=1)
 
 
-def _bar(y: float, length: float = 0.1, top: float = 0.015):
-    """200 points of a thin bar lying along x at y, heights 0..top."""
-    rng = np.random.default_rng(3)
-    return np.stack([rng.uniform(0, length, 200), y + rng.uniform(-0.004, 0.004, 200), rng.uniform(0, top, 200)],
-                    axis=1)
-
-
 def _disc(radius: float, top: float, centre=(0.0, 0.0), bottom: float = 0.0):
     """200 points of a solid cylinder (its top face and side)."""
     rng = np.random.default_rng(2)
@@ -149,16 +142,11 @@ def test_join_parts_joins_a_cups_two_walls_and_nothing_else():
     # a small box in a tray as high as the tray's wall
     tray = _parts_scene([(1, _wall((0, 360), 0.15, 0.06)), (2, _disc(0.03, 0.06, centre=(0.05, 0.0)))])
     assert np.unique(join_parts(*tray, valid, up)).tolist() == [1, 2]
-    # the cup's walls apart in the image (its inner bottom, at the table's height, between them): their
-    # footprints still meet on the rim circle, joined
+    # the cup's walls apart in the image (a background column between them): not touching, not joined
     labels, xyz, height = cup
     apart = labels.copy()
     apart[:, 19:21] = 0
-    assert np.unique(join_parts(apart, xyz, height, valid, up)).tolist() == [0, 1]
-    # two pens lying side by side 4 cm apart, apart in the image: one footprint span and one top, but too far
-    pens = _parts_scene([(1, _bar(0.0)), (2, _bar(0.04))])
-    pens[0][:, 19:21] = 0
-    assert np.unique(join_parts(*pens, valid, up)).tolist() == [0, 1, 2]
+    assert np.unique(join_parts(apart, xyz, height, valid, up)).tolist() == [0, 1, 2]
     # renumbered by size: the joined cup (40 columns) first, the other cluster (20 columns) second
     three = _parts_scene([(1, _disc(0.04, 0.09, centre=(0.3, 0.0))), (2, _wall((180, 360), 0.04, 0.09)),
                           (3, _wall((0, 180), 0.037, 0.09))])
