@@ -55,8 +55,6 @@ class KissOdometry(PoseSource):
         downsample: depth shrunk by this factor first, as the mean of the valid pixels of each block
             (Kinect depth noise grows with the square of the depth: the mean halves it at 2).
         pixel_stride: then back-project every n-th pixel (KISS voxelises anyway).
-        max_points_per_voxel: points kept per map voxel (KISS-ICP's own default 20); each registered
-            point is compared with every map point of the 27 voxels around it.
         max_num_threads: KISS's registration threads (0 = all cores).
         criteria: LossCriteria (min_valid_fraction, max jump, and a projective fitness of at least
             0.1: correct registrations on sparse close-range depth score 0.2-0.3); frames whose geometry
@@ -65,18 +63,16 @@ class KissOdometry(PoseSource):
 
     def __init__(self, voxel_size: Optional[float] = None, voxel_per_depth: float = 0.025, max_range: float = 4.0,
                  min_range: float = 0.2, initial_threshold: float = 0.1, min_motion_th: float = 0.005,
-                 downsample: int = 2, pixel_stride: int = 1, max_points_per_voxel: int = 20,
-                 max_num_threads: int = 0, criteria: Optional[LossCriteria | dict] = None):
+                 downsample: int = 2, pixel_stride: int = 1, max_num_threads: int = 0,
+                 criteria: Optional[LossCriteria | dict] = None):
         if voxel_size is not None and not voxel_size > 0:
             raise ConfigError(f"kiss: voxel_size must be > 0 or None, got {voxel_size}")
-        if not voxel_per_depth > 0 or min(int(downsample), int(pixel_stride), int(max_points_per_voxel)) < 1:
-            raise ConfigError("kiss: voxel_per_depth must be > 0, downsample, pixel_stride and "
-                              "max_points_per_voxel >= 1")
+        if not voxel_per_depth > 0 or int(downsample) < 1 or int(pixel_stride) < 1:
+            raise ConfigError("kiss: voxel_per_depth must be > 0, downsample and pixel_stride >= 1")
         self.voxel_size = None if voxel_size is None else float(voxel_size)
         self.voxel_per_depth = float(voxel_per_depth)
         self._kiss_args = dict(max_range=max_range, min_range=min_range, initial_threshold=initial_threshold,
-                               min_motion_th=min_motion_th, max_points_per_voxel=int(max_points_per_voxel),
-                               max_num_threads=max_num_threads)
+                               min_motion_th=min_motion_th, max_num_threads=max_num_threads)
         self.pixel_stride = int(pixel_stride)
         self.downsample = int(downsample)
         self.max_range = float(max_range)
