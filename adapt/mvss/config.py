@@ -44,7 +44,6 @@ class AdaptConfig:
     pairs_per_step: int = 4            # pairs (2x images) in one optimiser step (published code: 4)
     epochs: float = 4.0                # passes over all pairs (ignored when `steps` is set)
     steps: Optional[int] = None        # optimiser steps; None: ceil(epochs * pairs / pairs_per_step)
-    flip_views: float = 0.0            # share of the step's views fed mirrored left-right (outputs mirrored back)
     # --- pseudo-labels
     pseudo_labels: str = "geometric"   # network: the teacher's mean-shift clusters of each view (paper) |
                                        # geometric: table plane + 3D clustering of each view's depth |
@@ -131,8 +130,6 @@ class AdaptConfig:
         if self.replay_images < 0 or self.replay_weight < 0 or self.replay_scenes < 1:
             bad(f"replay_images ({self.replay_images}) and replay_weight ({self.replay_weight}) must be >= 0, "
                 f"replay_scenes ({self.replay_scenes}) >= 1")
-        if not 0.0 <= self.flip_views <= 1.0:
-            bad(f"flip_views must be in [0, 1], got {self.flip_views}")
         if not 0.0 <= self.table_repaint <= 1.0:
             bad(f"table_repaint must be in [0, 1], got {self.table_repaint}")
         if self.fusion_rounds < 1:

@@ -135,14 +135,6 @@ class _Timer:
             self.step[stage] = self.step.get(stage, 0.0) + dt
 
 
-def mirror_inputs(rgb: torch.Tensor, xyz: torch.Tensor, flip: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The views `flip` (B bools) of B x 3 x H x W colour and points mirrored left-right: the images of a
-    mirrored camera, whose points have x negated."""
-    sel = flip[:, None, None, None]
-    sign = torch.tensor([-1.0, 1.0, 1.0], dtype=xyz.dtype).view(1, 3, 1, 1)
-    return torch.where(sel, rgb.flip(-1), rgb), torch.where(sel, xyz.flip(-1) * sign, xyz)
-
-
 def peak_rss_mb() -> float:
     """Peak resident memory of this process (ru_maxrss, kilobytes on Linux) in MB."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -279,16 +271,11 @@ class MVSSTrainer:
             with timer("forward"):
                 rgb = torch.stack([self.views[k].rgb for k in keys])
                 xyz = torch.stack([self.views[k].xyz for k in keys])
-                flip = self._flips(keys)
-                if flip is not None:
-                    rgb, xyz = mirror_inputs(rgb, xyz, flip)
                 self.network.train()
                 if pl.is_cached(cfg):   # losses at the network's last internal resolution (labels subsampled)
                     emb, stride = self.forward_net.forward_strided(rgb, xyz)
                 else:                   # the student's own clusters need the full-size embeddings
                     emb, stride = self.forward_net(rgb, xyz), 1
-                if flip is not None:
-                    emb = torch.where(flip[:, None, None, None], emb.flip(-1), emb)
             with timer("pseudo_labels"):
                 labels = self._step_labels(keys, emb)
             for p, pp, prec in valid_pairs:
@@ -341,15 +328,6 @@ class MVSSTrainer:
         self.result.steps += 1
         self.result.pairs += len(pairs)
         return rec
-
-    def _flips(self, keys: list[tuple[int, int]]) -> Optional[torch.Tensor]:
-        """Which of the step's views are mirrored (`flip_views`), drawn from (seed, step, view): the same
-        draws in one process and data-parallel; None when none is."""
-        share = self.config.flip_views
-        if share <= 0:
-            return None
-        draws = [np.random.default_rng([self.config.seed, self.step_index, s, i]).random() < share for s, i in keys]
-        return torch.tensor(draws) if any(draws) else None
 
     def _step_labels(self, keys: list[tuple[int, int]], emb: torch.Tensor) -> dict[tuple[int, int], np.ndarray]:
         """Pseudo-labels of the step's views: cached ones, or clusters of the student / EMA teacher."""
