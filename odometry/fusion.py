@@ -33,8 +33,10 @@ log = logging.getLogger(__name__)
 
 INTENSITY_GRAPH = {"frontend_options": {"downsample": 2, "source_stride": 2, "method": "Intensity"}}
 #: (backend, options, sigma scale): the Intensity graph, and the frame-to-model tracker at 320x240 (more
-#: accurate alone than at 640x480 on every sequence measured, and 3x cheaper) at 1.5x its sigmas
-DEFAULT_SOURCES = (("posegraph", INTENSITY_GRAPH, 1.0), ("model", {"downsample": 2}, 1.5))
+#: accurate alone than at 640x480 on every sequence measured, and 3x cheaper) at 2x its sigmas: the scale
+#: with the lowest mean and no sequence worse than the baseline over every real window and synthetic
+#: sequence measured (benchmarks/study_fusion_weights.py, docs/odometry.md)
+DEFAULT_SOURCES = (("posegraph", INTENSITY_GRAPH, 1.0), ("model", {"downsample": 2}, 2.0))
 #: sigma of a source's edge where it gives none between consecutive frames (keeps the graph connected)
 WEAK_SIGMA = 0.5
 
