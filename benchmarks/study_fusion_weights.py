@@ -33,6 +33,8 @@ from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
+from mvss_geo.geometry import relative_pose
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_odometry import ROOT, agreement, expand, load_sequence, own_errors, run_one  # noqa: E402
 
@@ -42,7 +44,7 @@ HAT_FLOOR_M = 0.001
 
 def motions(T: np.ndarray) -> np.ndarray:
     """N x 4 x 4 camera-to-world -> (N-1) x 6 frame-to-frame motions (rotation vector, translation)."""
-    rel = np.linalg.inv(T[:-1]) @ T[1:]
+    rel = relative_pose(T[1:], T[:-1])       # frame i+1 in frame i
     return np.concatenate([Rotation.from_matrix(rel[:, :3, :3]).as_rotvec(), rel[:, :3, 3]], axis=1)
 
 
@@ -105,6 +107,7 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     scales = [float(s) for s in args.scales.split(",")]
+    hat_set = [b for b in args.hat.split(",") if b]
     rows = []
     for name in expand(args.sequences):
         seq = load_sequence(name, Path(args.synth_dir))
@@ -117,7 +120,7 @@ def main(argv=None) -> int:
             z = np.load(f)
             poses.append(z["T"]), valid.append(z["valid"])
         others = {}
-        for label in ["baseline"] + [b for b in args.hat.split(",") if b and b != "baseline"]:
+        for label in ["baseline"] + [b for b in hat_set if b != "baseline"]:
             f = cache / f"{name}_{label}.npz"
             if not f.exists():
                 r = run_one(seq, label, keep_trajectory=True)
@@ -127,7 +130,6 @@ def main(argv=None) -> int:
         var = estimated_variances(poses, valid)
         ratio = np.sqrt(var[1] / np.maximum(var[0], 1e-18))
         est = float(np.sqrt(ratio[0] * ratio[1]))
-        hat_set = [b for b in args.hat.split(",") if b]
         own = own_errors(agreement({"source0": poses[0], "source1": poses[1],
                                     **{k: v["T"] for k, v in others.items() if k in hat_set}}))
         hat = float(np.clip(own.get("source1", 1.0) / max(own.get("source0", 1.0), HAT_FLOOR_M), 0.1, 10.0))
